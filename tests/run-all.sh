@@ -10,6 +10,15 @@ step() { printf '\n==> %s\n' "$*"; }
 step "toolchain (rust-toolchain.toml: 1.95.0 + thumbv7em-none-eabihf)"
 # RUSTUP_AUTO_INSTALL=0 on our machines: the toolchain file's target is not installed implicitly.
 rustup toolchain install
+# Debian packages: libclang for bindgen (the PX4 EKF2 peer, heli-peer-px4), QEMU 7.2 for the
+# emulated end-to-end test.
+need=()
+dpkg -s libclang-dev >/dev/null 2>&1 || need+=(libclang-dev)
+command -v qemu-system-arm >/dev/null 2>&1 || need+=(qemu-system-arm)
+if [ ${#need[@]} -gt 0 ]; then
+    step "installing ${need[*]} (Debian)"
+    apt-get update -qq && apt-get install -y -qq "${need[@]}"
+fi
 if ! command -v cargo-fuzz >/dev/null 2>&1; then
     step "installing cargo-fuzz"
     cargo install cargo-fuzz --locked --version 0.13.2
@@ -20,6 +29,8 @@ cargo fmt --all --check
 
 step "clippy (warnings are errors; protocol and sensors forbid unwrap/expect/panic/indexing on input)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
+# … and the simulator with PX4 EKF2 as its third column (feature px4).
+cargo clippy -p heli-sim --all-targets --features px4 --locked -- -D warnings
 
 step "no_std crates build for the MCU"
 cargo build --locked --target thumbv7em-none-eabihf -p heli-protocol -p heli-sensors -p firmware-mcu
@@ -33,8 +44,10 @@ if grep -qE '^(warning|error)' "$board_log"; then
     exit 1
 fi
 
-step "unit, property and cross-crate tests"
-cargo test --workspace --locked
+step "unit, property and cross-crate tests (the simulator with its PX4 EKF2 column)"
+cargo test --workspace --locked --features heli-sim/px4
+# A simulator built without EKF2 refuses --peer-px4 with a clear error.
+cargo test --locked -q -p heli-sim --test peer
 
 step "README main job (hover, 300 s simulated) and the decoder on the bundled sample"
 out=$(mktemp -d)
@@ -68,5 +81,9 @@ fuzz_seconds=${FUZZ_SECONDS:-10}
         fi
     done
 )
+
+step "emulated end-to-end (QEMU 7.2 netduinoplus2): the emulator image, sensor captures, nav-daemon on a pty"
+# Builds the emulator image, nav-daemon and heli-sim (--locked) if needed; ~45 s of emulated flight.
+python3 tests/qemu/run.py
 echo
 echo "all tests passed"

@@ -63,8 +63,10 @@ fn check_monotonic(t: &Table, time: &[f64], column: &str) -> Result<(), ReportEr
 }
 
 impl Run {
-    pub(crate) fn read(dir: &Path) -> Result<Self, ReportError> {
-        let e = Table::read(dir, ESTIMATE_CSV)?;
+    /// The run in `dir` with the estimate of `estimate_csv` (ours, or a peer's with the same
+    /// position, velocity, attitude and rate columns).
+    pub(crate) fn read(dir: &Path, estimate_csv: &str) -> Result<Self, ReportError> {
+        let e = Table::read(dir, estimate_csv)?;
         let tr = Table::read(dir, TRUTH_CSV)?;
         let g = Table::read(dir, GPS_CSV)?;
         let b = Table::read(dir, BARO_CSV)?;

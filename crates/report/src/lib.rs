@@ -257,7 +257,17 @@ pub fn metrics(
 
 /// The metrics of the run in `dir` with every window configurable.
 pub fn metrics_with(dir: &Path, options: &MetricsOptions) -> Result<Metrics, ReportError> {
-    let run = data::Run::read(dir)?;
+    metrics_of(dir, ESTIMATE_CSV, options)
+}
+
+/// The metrics of the run in `dir` for the estimate in `estimate_csv` (e.g. a peer filter's, with
+/// the estimate's position, velocity, attitude and rate column names, row for row with the truth).
+pub fn metrics_of(
+    dir: &Path,
+    estimate_csv: &str,
+    options: &MetricsOptions,
+) -> Result<Metrics, ReportError> {
+    let run = data::Run::read(dir, estimate_csv)?;
     Ok(compute(&run, options))
 }
 
@@ -386,49 +396,89 @@ pub fn write_report_json(
 
 /// The metrics as an aligned text table for the terminal (`n/a` where a metric has no data).
 pub fn summary_table(m: &Metrics) -> String {
-    let e = &m.estimation_error;
-    let rows: [(&str, Option<f64>, &str); 11] = [
+    summary_table_with_peer(m, None)
+}
+
+/// The metrics as a table, with a peer filter's estimation errors (PX4 EKF2's) as a third column
+/// when given.
+pub fn summary_table_with_peer(m: &Metrics, peer: Option<&EstimationError>) -> String {
+    type Pick = fn(&EstimationError) -> f64;
+    let estimation: [(&str, Pick, &str); 8] = [
         (
             "estimation: position, horizontal RMS",
-            Some(e.pos_h_rms_m),
+            |e| e.pos_h_rms_m,
             "m",
         ),
-        (
-            "estimation: position, vertical RMS",
-            Some(e.pos_v_rms_m),
-            "m",
-        ),
+        ("estimation: position, vertical RMS", |e| e.pos_v_rms_m, "m"),
         (
             "estimation: velocity, horizontal RMS",
-            Some(e.vel_h_rms_mps),
+            |e| e.vel_h_rms_mps,
             "m/s",
         ),
         (
             "estimation: velocity, vertical RMS",
-            Some(e.vel_v_rms_mps),
+            |e| e.vel_v_rms_mps,
             "m/s",
         ),
-        ("estimation: roll RMS", Some(e.roll_rms_deg), "deg"),
-        ("estimation: pitch RMS", Some(e.pitch_rms_deg), "deg"),
-        ("estimation: yaw RMS", Some(e.yaw_rms_deg), "deg"),
-        ("estimation: altitude error std", Some(e.alt_std_m), "m"),
+        ("estimation: roll RMS", |e| e.roll_rms_deg, "deg"),
+        ("estimation: pitch RMS", |e| e.pitch_rms_deg, "deg"),
+        ("estimation: yaw RMS", |e| e.yaw_rms_deg, "deg"),
+        ("estimation: altitude error std", |e| e.alt_std_m, "m"),
+    ];
+    let mut rows: Vec<(&str, Option<f64>, Option<f64>, &str)> = estimation
+        .iter()
+        .map(|(name, pick, unit)| {
+            (
+                *name,
+                Some(pick(&m.estimation_error)),
+                peer.map(pick),
+                *unit,
+            )
+        })
+        .collect();
+    rows.extend([
         (
             "raw GPS: position, horizontal RMS",
             Some(m.gps_raw_error.pos_h_rms_m),
+            None,
             "m",
         ),
-        ("hover: max horizontal deviation", m.hover.max_h_dev_m, "m"),
-        ("hover: max vertical deviation", m.hover.max_v_dev_m, "m"),
-    ];
+        (
+            "hover: max horizontal deviation",
+            m.hover.max_h_dev_m,
+            None,
+            "m",
+        ),
+        (
+            "hover: max vertical deviation",
+            m.hover.max_v_dev_m,
+            None,
+            "m",
+        ),
+    ]);
     let width = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
-    let mut out = format!("{:<width$}  {:>10}  unit\n", "metric", "value");
-    out.push_str(&format!("{}\n", "-".repeat(width + 18)));
-    for (name, value, unit) in rows {
-        let v = match value {
-            Some(v) if v.is_finite() => format!("{v:>10.3}"),
-            _ => format!("{:>10}", "n/a"),
-        };
-        out.push_str(&format!("{name:<width$}  {v}  {unit}\n"));
+    let cell = |value: Option<f64>| match value {
+        Some(v) if v.is_finite() => format!("{v:>10.3}"),
+        _ => format!("{:>10}", "n/a"),
+    };
+    let mut out = format!("{:<width$}  {:>10}", "metric", "value");
+    if peer.is_some() {
+        out.push_str(&format!("  {:>10}", "PX4 EKF2"));
+    }
+    out.push_str("  unit\n");
+    let rule = width + 18 + if peer.is_some() { 12 } else { 0 };
+    out.push_str(&format!("{}\n", "-".repeat(rule)));
+    for (name, value, peer_value, unit) in rows {
+        out.push_str(&format!("{name:<width$}  {}", cell(value)));
+        if peer.is_some() {
+            let v = if name.starts_with("estimation") {
+                cell(peer_value)
+            } else {
+                format!("{:>10}", "")
+            };
+            out.push_str(&format!("  {v}"));
+        }
+        out.push_str(&format!("  {unit}\n"));
     }
     out
 }

@@ -171,7 +171,7 @@ fn neg(v: &[f64]) -> Vec<f64> {
 /// ([`PLOT_FILES`], in that order). `hover_point` (local NED, m) selects what `hover_error.svg`
 /// shows: the estimate's and the truth's distance from it, or without it the estimate's error.
 pub fn plots(dir: &Path, hover_point: Option<[f64; 3]>) -> Result<Vec<PathBuf>, ReportError> {
-    let run = Run::read(dir)?;
+    let run = Run::read(dir, crate::ESTIMATE_CSV)?;
     let paths: Vec<PathBuf> = PLOT_FILES.iter().map(|f| dir.join(f)).collect();
     let (e, tr, t) = (&run.est, &run.truth, &run.t[..]);
     let axes = ["north", "east", "down"];

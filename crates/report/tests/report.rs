@@ -281,6 +281,29 @@ fn the_summary_table_lists_every_metric_aligned() {
     assert!(lines.last().unwrap().contains("n/a"));
 }
 
+#[test]
+fn a_peer_column_sits_beside_the_estimation_rows_only() {
+    let (dir, _) = run("table-peer", &Synth::default());
+    let m = metrics(&dir, 10.0, None).unwrap();
+    let mut peer = m.estimation_error;
+    peer.yaw_rms_deg = 12.345;
+    let t = heli_report::summary_table_with_peer(&m, Some(&peer));
+    let lines: Vec<&str> = t.lines().collect();
+    assert_eq!(lines.len(), 2 + 11);
+    assert!(lines[0].contains("PX4 EKF2"), "{t}");
+    let yaw = lines.iter().find(|l| l.contains("yaw RMS")).unwrap();
+    assert!(yaw.contains("12.345"), "{t}");
+    // Non-estimation rows have an empty peer cell: their unit starts where the others' do.
+    let col = lines[2].rfind("  ").unwrap();
+    assert!(lines[2..].iter().all(|l| l.rfind("  ") == Some(col)), "{t}");
+    assert!(!lines.last().unwrap().contains("n/a  n/a"), "{t}");
+    // The same metrics, computed from a peer's estimate file with the estimate's columns, are equal.
+    std::fs::copy(dir.join("estimate.csv"), dir.join("peer.csv")).unwrap();
+    let of_peer =
+        heli_report::metrics_of(&dir, "peer.csv", &heli_report::MetricsOptions::default()).unwrap();
+    assert_eq!(of_peer.estimation_error, m.estimation_error);
+}
+
 // ---- errors ----
 
 fn err(dir: &Path) -> ReportError {

@@ -20,6 +20,7 @@ use heli_vmcu::{byte_time_ns, HarnessConfig, SensorPort, VirtualMcu};
 use nalgebra::Vector3;
 use nav_daemon::navloop::{estimate_csv_header, estimate_csv_row, NavLoop};
 
+use crate::peer::{PeerColumn, PEER_CSV};
 use crate::scenario::Scenario;
 use crate::sensors::{ChunkSource, Sensors};
 use crate::truth::Truth;
@@ -43,6 +44,8 @@ pub struct FlightOptions {
     pub progress_every_s: f64,
     /// The daemon's airframe file (default: the shipped `config/paper-heli.toml`).
     pub config: Option<PathBuf>,
+    /// Also run PX4's EKF2 on the same measurements (`peer_px4.csv`; needs the `px4` feature).
+    pub peer_px4: bool,
 }
 
 /// Timing statistics of a flight.
@@ -177,6 +180,18 @@ pub fn fly(
         .and(settings.control.map(|c| c.hover_point.position_ned.into()));
     let autopilot = nav_daemon::autopilot::from_settings(&settings)
         .map_err(|e| FlightError::Setup(format!("controller: {e}")))?;
+    let mut out = Outputs::create(&opts.out_dir)?;
+    let mut peer = match opts.peer_px4 {
+        true => {
+            let [n, e, _] = setup.sensors.mag.earth_field_ned_ut;
+            Some(PeerColumn::new(
+                &settings.ekf,
+                e.atan2(n).to_degrees(),
+                &opts.out_dir,
+            )?)
+        }
+        false => None,
+    };
     let mut nav = NavLoop::new(settings.ekf, settings.measure, autopilot);
     let mut truth =
         Truth::new(setup.truth).map_err(|e| FlightError::Setup(format!("truth: {e:?}")))?;
@@ -198,7 +213,6 @@ pub fn fly(
         clock_start_us: (opts.seed.wrapping_mul(2_654_435_761) & 0xFFFF_FFFF) as u32,
         ..HarnessConfig::default()
     });
-    let mut out = Outputs::create(&opts.out_dir)?;
     writeln!(out.truth, "t_true_s,x_m,y_m,z_m,vn_mps,ve_mps,vd_mps,roll_deg,pitch_deg,yaw_deg,p_radps,q_radps,r_radps,on_ground,wind_n_mps,wind_e_mps,wind_d_mps")
         .map_err(out.io("truth.csv"))?;
     writeln!(out.estimate, "{}", estimate_csv_header()).map_err(out.io("estimate.csv"))?;
@@ -313,6 +327,9 @@ pub fn fly(
                     continue;
                 };
                 let outcome = nav.on_frame(&frame);
+                if let Some(peer) = &mut peer {
+                    peer.on_frame(&outcome.input);
+                }
                 let t_imu_ns = imu_times.get(&frame.imu_message).copied();
                 if let Some(t) = t_imu_ns {
                     frame_imu_ns.insert(frame.seq, t);
@@ -357,6 +374,10 @@ pub fn fly(
                     .map_err(out.io("truth.csv"))?;
                     writeln!(out.estimate, "{}", estimate_csv_row(&nav, &outcome))
                         .map_err(out.io("estimate.csv"))?;
+                    if let Some(peer) = &mut peer {
+                        peer.write_row(outcome.input.t_s, gps_frame.as_ref().unwrap_or(&sim_frame))
+                            .map_err(out.io(PEER_CSV))?;
+                    }
                 }
             }
         }
@@ -401,6 +422,9 @@ pub fn fly(
         w.flush()
             .map_err(|e| FlightError::Io(opts.out_dir.join(name), e))?;
     }
+    if let Some(peer) = &mut peer {
+        peer.flush().map_err(out.io(PEER_CSV))?;
+    }
     out.pins.flush().map_err(out.io("pins.cap"))?;
     out.link.flush().map_err(out.io("link.cap"))?;
     let files = [
@@ -412,7 +436,9 @@ pub fn fly(
         "link.cap",
     ]
     .map(|n| opts.out_dir.join(n))
-    .to_vec();
+    .into_iter()
+    .chain(peer.is_some().then(|| opts.out_dir.join(PEER_CSV)))
+    .collect();
     let filter_stats = heli_ekf::aids::Source::ALL
         .iter()
         .zip(nav.filter().stats().iter())

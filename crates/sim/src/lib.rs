@@ -11,11 +11,16 @@
 //! * [`rng`]: the seeded generator (xoshiro256**, Box-Muller) and Gauss-Markov processes. Everything
 //!   is deterministic for a seed.
 //!
+//! * [`peer`]: PX4's EKF2 fed the same decoded measurements, the flight's third column (feature
+//!   `px4`).
+//!
 //! See `docs/simulation.md` for every model and parameter.
 #![deny(missing_docs)]
 
+pub mod compare;
 pub mod flight;
 pub mod output;
+pub mod peer;
 pub mod replay;
 pub mod rng;
 pub mod scenario;

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use heli_sim::compare::{compare, CompareOptions};
 use heli_sim::flight::{fly, FlightOptions, FlightResult};
 use heli_sim::replay::{replay_capture, ReplayOptions};
 use heli_sim::scenario::Scenario;
@@ -46,6 +47,32 @@ enum Command {
         /// The daemon's airframe file (default: the shipped config/paper-heli.toml).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Also run PX4's EKF2 on the same decoded measurements: peer_px4.csv, a third column in
+        /// the table and `peer_px4` in report.json (needs a build with `--features px4`).
+        #[arg(long)]
+        peer_px4: bool,
+    },
+    /// Fly every scenario with both process models (and PX4 EKF2 beside them with --peer-px4) and
+    /// write one markdown table per scenario to OUT/compare.md (the tables of docs/simulation.md).
+    Compare {
+        /// Output directory (each flight in OUT/<scenario>/<model>/).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of every flight.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Link baud rate.
+        #[arg(long, default_value_t = 230_400)]
+        baud: u32,
+        /// Fly each scenario's default duration times this.
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// Only these scenarios (comma-separated; default: all).
+        #[arg(long, value_delimiter = ',')]
+        scenarios: Vec<String>,
+        /// Add PX4 EKF2's column (needs a build with `--features px4`).
+        #[arg(long)]
+        peer_px4: bool,
     },
     /// Run a pin capture through both halves, open loop.
     Replay {
@@ -83,6 +110,7 @@ fn main() -> ExitCode {
             model,
             out,
             config,
+            peer_px4,
         } => {
             let Some(scenario) = Scenario::from_name(&scenario) else {
                 let names: Vec<&str> = Scenario::ALL.iter().map(|s| s.name()).collect();
@@ -102,6 +130,7 @@ fn main() -> ExitCode {
                 out_dir: out.clone(),
                 progress_every_s: (duration_s / 200.0).max(0.5),
                 config,
+                peer_px4,
             };
             let result: Result<FlightResult, _> = fly(&opts, |t| progress_bar(t, duration_s));
             eprintln!();
@@ -111,6 +140,50 @@ fn main() -> ExitCode {
             {
                 Ok(table) => {
                     println!("{table}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("heli-sim: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        Command::Compare {
+            out,
+            seed,
+            baud,
+            scale,
+            scenarios,
+            peer_px4,
+        } => {
+            let mut chosen = Vec::new();
+            for name in &scenarios {
+                match Scenario::from_name(name) {
+                    Some(s) => chosen.push(s),
+                    None => {
+                        eprintln!("heli-sim: unknown scenario {name:?}");
+                        return ExitCode::FAILURE;
+                    }
+                }
+            }
+            if chosen.is_empty() {
+                chosen = Scenario::ALL.to_vec();
+            }
+            if !(scale.is_finite() && scale > 0.0) {
+                eprintln!("heli-sim: --scale must be a positive number, not {scale}");
+                return ExitCode::FAILURE;
+            }
+            let opts = CompareOptions {
+                scenarios: chosen,
+                seed,
+                baud,
+                duration_scale: scale,
+                peer_px4,
+                out_dir: out,
+            };
+            match compare(&opts, |what| eprintln!("flying {what}")) {
+                Ok(md) => {
+                    println!("{md}");
                     ExitCode::SUCCESS
                 }
                 Err(e) => {

@@ -64,9 +64,27 @@ pub fn finish(
         "latency_ms".into(),
         json!({ "p50": number(percentile(lat, 0.5)), "p99": number(percentile(lat, 0.99)) }),
     );
+    // PX4 EKF2's errors on the same measurements, when it ran (`--peer-px4`).
+    let peer = match opts.peer_px4 {
+        true => {
+            let options = heli_report::MetricsOptions {
+                hover_settle_s: 10.0,
+                hover_point: result.hover_point,
+                ..heli_report::MetricsOptions::default()
+            };
+            Some(heli_report::metrics_of(dir, crate::peer::PEER_CSV, &options)?.estimation_error)
+        }
+        false => None,
+    };
+    if let Some(e) = &peer {
+        extra.insert(
+            "peer_px4".into(),
+            json!({ "estimator": "PX4 EKF2 (ekf2 crate, PX4 v1.16 sources)", "estimation_error": e }),
+        );
+    }
     heli_report::write_report_json(&dir.join("report.json"), &metrics, extra)?;
     let plots = heli_report::plots(dir, result.hover_point)?;
-    let mut table = heli_report::summary_table(&metrics);
+    let mut table = heli_report::summary_table_with_peer(&metrics, peer.as_ref());
     for (name, fused, gated, invalid, too_old) in &result.filter_stats {
         table.push_str(&format!(
             "\nfilter {name:8}: {fused} fused, {gated} gated, {invalid} invalid, {too_old} too old"

@@ -22,6 +22,7 @@ fn hover(dir: &Path, seed: u64) -> (heli_sim::flight::FlightResult, FlightOption
         out_dir: dir.to_owned(),
         progress_every_s: 10.0,
         config: None,
+        peer_px4: false,
     };
     let result = fly(&opts, |_| {}).expect("the flight runs");
     (result, opts)

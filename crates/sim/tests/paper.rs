@@ -24,6 +24,7 @@ fn run(scenario: Scenario, model: ProcessModel, duration_s: f64) -> heli_report:
         out_dir: dir.clone(),
         progress_every_s: 10.0,
         config: None,
+        peer_px4: false,
     };
     let result = fly(&opts, |_| {}).expect("flight");
     assert_eq!(result.crc_errors, 0);

@@ -1,0 +1,165 @@
+//! EKF2 on synthetic frames: the conversions (units, frames, signs, times) are right if EKF2 finds
+//! the attitude, position and velocity the frames were made from.
+
+use super::*;
+use heli_ekf::filter::TimedAid;
+use heli_ekf::process::ImuSample as OurImu;
+use heli_protocol::Mode;
+use nav_daemon::measure::FrameAids;
+
+const RATE_HZ: f64 = 75.0;
+const SITE: Geodetic = Geodetic {
+    lat_rad: 0.8527,
+    lon_rad: 0.0349,
+    h_m: 150.0,
+};
+const FIELD_NED_T: Vector3<f64> = Vector3::new(21e-6, 0.0, 42e-6);
+
+/// Frames of a helicopter flying level at `yaw_deg` with NED velocity `vel_ned`, from the site: IMU
+/// at 75 Hz, magnetometer every frame (4 ms old), barometer every 4th frame, GPS every 19th (100 ms
+/// old), as the MCU delivers them.
+fn frames(seconds: f64, yaw_deg: f64, vel_ned: Vector3<f64>) -> Vec<FrameInput> {
+    let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians());
+    let frame = LocalNed::new(geodetic_to_ecef(SITE));
+    let rotation = ecef_to_ned_rotation(SITE.lat_rad, SITE.lon_rad);
+    let n = (seconds * RATE_HZ) as usize;
+    (0..n)
+        .map(|k| {
+            let t_s = k as f64 / RATE_HZ;
+            let mut aids = FrameAids::new();
+            let mut push = |t_s: f64, aid: Aid| {
+                let _ = aids.push(TimedAid { t_s, aid });
+            };
+            push(t_s - 0.004, Aid::Mag(q.inverse() * FIELD_NED_T));
+            if k % 4 == 0 {
+                push(t_s - 0.02, Aid::Baro(SITE.h_m - vel_ned.z * t_s));
+            }
+            if k % 19 == 0 {
+                let t_fix = t_s - 0.1;
+                push(
+                    t_fix,
+                    Aid::Gps {
+                        ecef_m: frame.to_ecef(vel_ned * t_fix),
+                        ecef_vel_mps: rotation.transpose() * vel_ned,
+                        p_acc_m: 1.0,
+                        s_acc_mps: 0.2,
+                        fix_ok: true,
+                    },
+                );
+            }
+            FrameInput {
+                seq: k as u8,
+                t_s,
+                imu: Some(OurImu {
+                    f_b_mps2: Vector3::new(0.0, 0.0, -9.80665),
+                    omega_b_radps: Vector3::zeros(),
+                }),
+                imu_t_s: t_s,
+                aids,
+                on_ground: false,
+                pilot_pwm_us: [0; 6],
+                mode: Mode::Autonomous,
+                imu_gap: false,
+            }
+        })
+        .collect()
+}
+
+fn config() -> PeerConfig {
+    PeerConfig {
+        imu_rate_hz: RATE_HZ,
+        notches: vec![NotchConfig {
+            centre_hz: 25.0,
+            bandwidth_hz: 4.0,
+        }],
+        mag_declination_deg: 0.0,
+        delay_max_ms: 250.0,
+    }
+}
+
+fn fly(inputs: &[FrameInput]) -> (Px4Peer, PeerEstimate) {
+    let mut peer = Px4Peer::new(&config()).expect("peer");
+    for input in inputs {
+        peer.on_frame(input);
+    }
+    let e = peer.estimate();
+    (peer, e)
+}
+
+#[test]
+fn a_hovering_helicopter_is_found_where_and_as_it_is() {
+    let (peer, e) = fly(&frames(30.0, 30.0, Vector3::zeros()));
+    let st = peer.stats();
+    assert_eq!(st.imu, 30 * 75);
+    assert!(st.updates > 2000, "{st:?}");
+    assert!(e.attitude_valid && e.position_valid, "{e:?}");
+    let (roll, pitch, yaw) = e.attitude.euler_angles();
+    assert!(roll.abs().to_degrees() < 0.5 && pitch.abs().to_degrees() < 0.5);
+    assert!(
+        (yaw.to_degrees() - 30.0).abs() < 2.0,
+        "yaw {}",
+        yaw.to_degrees()
+    );
+    let pos = e.position_in(&LocalNed::new(geodetic_to_ecef(SITE)));
+    assert!(pos.norm() < 0.5, "{pos}");
+    assert!(e.velocity_ned_mps.norm() < 0.1, "{}", e.velocity_ned_mps);
+    assert!(e.rates_radps.norm() < 0.01);
+}
+
+#[test]
+fn a_steady_climb_north_east_shows_in_the_velocity_and_the_position() {
+    let v = Vector3::new(3.0, -2.0, -0.5);
+    let (_, e) = fly(&frames(30.0, -60.0, v));
+    assert!(
+        (e.velocity_ned_mps - v).norm() < 0.15,
+        "{} vs {v}",
+        e.velocity_ned_mps
+    );
+    let pos = e.position_in(&LocalNed::new(geodetic_to_ecef(SITE)));
+    let truth = v * (30.0 - 1.0 / RATE_HZ);
+    // Horizontally about the site; vertically above EKF2's start, which was at the site's height.
+    assert!((pos - truth).norm() < 1.0, "{pos} vs {truth}");
+}
+
+#[test]
+fn aids_before_the_first_imu_sample_are_counted_not_fused() {
+    let mut inputs = frames(1.0, 0.0, Vector3::zeros());
+    inputs[0].imu = None;
+    let mut peer = Px4Peer::new(&config()).expect("peer");
+    peer.on_frame(&inputs[0]);
+    assert_eq!(peer.stats().before_start, 3, "mag, baro and GPS of frame 0");
+    assert_eq!(peer.stats().imu, 0);
+}
+
+#[test]
+fn a_configuration_out_of_range_is_named() {
+    for (field, cfg) in [
+        (
+            "imu_rate_hz",
+            PeerConfig {
+                imu_rate_hz: 0.0,
+                ..config()
+            },
+        ),
+        (
+            "delay_max_ms",
+            PeerConfig {
+                delay_max_ms: f64::NAN,
+                ..config()
+            },
+        ),
+        (
+            "mag_declination_deg",
+            PeerConfig {
+                mag_declination_deg: f64::INFINITY,
+                ..config()
+            },
+        ),
+    ] {
+        match Px4Peer::new(&cfg) {
+            Err(PeerError::Config(f)) => assert_eq!(f, field),
+            Err(e) => panic!("{field}: {e}"),
+            Ok(_) => panic!("{field}: accepted"),
+        }
+    }
+}
