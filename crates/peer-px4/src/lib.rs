@@ -22,12 +22,17 @@
 //! * the magnetic declination is the site's, given by the caller (no world-magnetic-model lookup:
 //!   the simulated site's field is not the WMM's), and the field-strength/inclination checks are off
 //!   for the same reason;
+//! * the landing switches are EKF2's land detector: on the ground it is told it is not in air and
+//!   at rest (`set_in_air_status`, `set_vehicle_at_rest`), which is when it learns the gyro biases
+//!   (its zero-gyro update). Without that, a 0.01 rad/s gyro bias turns its heading by 0.4°/s in a
+//!   steady hover: its three-axis magnetometer fusion, at the stock 0.05 G noise, lets the earth
+//!   field states rotate with the error;
 //! * the satellite-count and PDOP checks are off: the 116-byte frame carries numSV but not PDOP, and
 //!   [`FrameInput`]'s GPS aid carries neither, so EKF2 is handed placeholders (10 satellites, PDOP 1)
 //!   that must not decide anything.
 //!
-//! Everything else — noise densities, gates, the 10 s GPS health time, bias learning — is EKF2's
-//! default. EKF2 allocates its ring buffers on first use (and through the global allocator); that is
+//! Everything else — noises, gates, the 10 s GPS health time, bias learning — is EKF2's stock
+//! tuning (PX4 v1.16 defaults): the peer as most small autopilots fly it. EKF2 allocates its ring buffers on first use (and through the global allocator); that is
 //! the peer's business, not the daemon's (which never links this crate).
 
 #![deny(missing_docs)]
@@ -136,6 +141,9 @@ pub struct PeerEstimate {
     pub attitude_valid: bool,
     /// Local position valid (EKF2's `local_position_valid`).
     pub position_valid: bool,
+    /// EKF2's control-status bits (`ekf2::ControlStatus`: which aids it fuses, tilt/yaw alignment,
+    /// in air, dead reckoning …), for diagnosis.
+    pub control_status: u64,
 }
 
 impl PeerEstimate {
@@ -252,6 +260,7 @@ impl Px4Peer {
                 dt_s as f32,
             ));
             self.ekf.set_in_air_status(!input.on_ground);
+            self.ekf.set_vehicle_at_rest(input.on_ground);
             self.stats.imu += 1;
         }
         for timed in &input.aids {
@@ -322,6 +331,7 @@ impl Px4Peer {
             rates_radps: self.gyro_radps - v3(self.ekf.gyro_bias()),
             attitude_valid: self.ekf.attitude_valid(),
             position_valid: self.ekf.local_position_valid(),
+            control_status: self.ekf.control_status_raw(),
         }
     }
 }

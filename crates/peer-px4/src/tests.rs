@@ -107,11 +107,32 @@ fn a_hovering_helicopter_is_found_where_and_as_it_is() {
 }
 
 #[test]
+fn a_gyro_bias_learned_on_the_skids_keeps_the_heading_in_a_steady_hover() {
+    let mut inputs = frames(120.0, 30.0, Vector3::zeros());
+    for (k, input) in inputs.iter_mut().enumerate() {
+        // 15 s on the ground (switches closed), then a hover.
+        input.on_ground = k < 15 * 75;
+        if let Some(imu) = input.imu.as_mut() {
+            imu.omega_b_radps.z += 0.01;
+        }
+    }
+    let (peer, e) = fly(&inputs);
+    let yaw = e.attitude.euler_angles().2.to_degrees();
+    assert!((yaw - 30.0).abs() < 3.0, "yaw {yaw}");
+    let bias_z = f64::from(peer.ekf.gyro_bias()[2]);
+    assert!((bias_z - 0.01).abs() < 0.002, "gyro bias z {bias_z}");
+    assert!(e.rates_radps.z.abs() < 0.002, "{}", e.rates_radps);
+}
+
+#[test]
 fn a_steady_climb_north_east_shows_in_the_velocity_and_the_position() {
     let v = Vector3::new(3.0, -2.0, -0.5);
     let (_, e) = fly(&frames(30.0, -60.0, v));
+    // What this checks is the conversions: a sign, axis or frame error is metres per second off.
+    // EKF2 itself is 0.19 m/s off here (measured): it starts the GPS after its 10 s health time
+    // with the helicopter already at 3.6 m/s, and learns accelerometer biases it does not have.
     assert!(
-        (e.velocity_ned_mps - v).norm() < 0.15,
+        (e.velocity_ned_mps - v).norm() < 0.3,
         "{} vs {v}",
         e.velocity_ned_mps
     );

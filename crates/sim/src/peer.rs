@@ -23,7 +23,7 @@ use crate::flight::FlightError;
 pub const PEER_CSV: &str = "peer_px4.csv";
 
 /// The peer's CSV header: the estimate's column names where they mean the same thing.
-pub const PEER_CSV_HEADER: &str = "t_s,x_m,y_m,z_m,vn_mps,ve_mps,vd_mps,roll_deg,pitch_deg,yaw_deg,p_radps,q_radps,r_radps,attitude_valid,position_valid";
+pub const PEER_CSV_HEADER: &str = "t_s,x_m,y_m,z_m,vn_mps,ve_mps,vd_mps,roll_deg,pitch_deg,yaw_deg,p_radps,q_radps,r_radps,attitude_valid,position_valid,control_status";
 
 /// EKF2 fed frame by frame, and its CSV.
 #[cfg(feature = "px4")]
@@ -62,7 +62,7 @@ impl PeerColumn {
         let w = e.rates_radps;
         writeln!(
             self.out,
-            "{t_s:.6},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{},{}",
+            "{t_s:.6},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{},{},{:#x}",
             p.x,
             p.y,
             p.z,
@@ -76,7 +76,8 @@ impl PeerColumn {
             w.y,
             w.z,
             u8::from(e.attitude_valid),
-            u8::from(e.position_valid)
+            u8::from(e.position_valid),
+            e.control_status
         )
     }
 
