@@ -14,6 +14,14 @@ pub struct LqrAutopilot {
     target_on_ground: bool,
     /// Failsafe requests by reason, for the health log.
     pub last_failsafe: Option<heli_control::FailsafeReason>,
+    /// The last frame asked for failsafe: the MCU gave the servos to the pilot, so the
+    /// controller's own last output (its rate limiter's reference and the servo and tail-gyro
+    /// states it carries) is not what the servos hold.
+    handed_over: bool,
+    /// The hover trim's widths with the flight throttle, µs: where the controller resumes from
+    /// after a failsafe (the pilot's widths do not reach the loop; a pilot holding the hover holds
+    /// about these).
+    resume_pwm_us: [f64; 5],
 }
 
 impl Autopilot for LqrAutopilot {
@@ -26,10 +34,19 @@ impl Autopilot for LqrAutopilot {
     ) -> AutopilotOutput {
         self.controller
             .set_on_ground(on_ground && self.target_on_ground);
+        if self.handed_over {
+            // Taking the servos back: start from the hover trim, with the servos and the tail
+            // gyro at rest there, rather than from what was commanded before the hand-over.
+            self.controller.seed_output(self.resume_pwm_us);
+        }
         match self.controller.command(estimate, healthy, dt_s) {
-            ControlOutput::Command { pwm_us, .. } => AutopilotOutput::Servo(pwm_us),
+            ControlOutput::Command { pwm_us, .. } => {
+                self.handed_over = false;
+                AutopilotOutput::Servo(pwm_us)
+            }
             ControlOutput::RequestFailsafe(reason) => {
                 self.last_failsafe = Some(reason);
+                self.handed_over = true;
                 AutopilotOutput::Failsafe
             }
         }
@@ -42,15 +59,78 @@ pub type AutopilotError = heli_control::ControlError;
 /// The autopilot these settings ask for: `None` when control is disabled (the daemon then estimates
 /// and leaves the pilot in command).
 pub fn from_settings(settings: &Settings) -> Result<Option<Box<dyn Autopilot>>, AutopilotError> {
+    Ok(lqr(settings)?.map(|a| Box::new(a) as Box<dyn Autopilot>))
+}
+
+fn lqr(settings: &Settings) -> Result<Option<LqrAutopilot>, AutopilotError> {
     let Some(c) = &settings.control else {
         return Ok(None);
     };
     let controller = HoverController::new(settings.ekf.params, c.weights, c.limits, c.hover_point)?;
     // Within 0.3 m of the ground (NED z ≥ −0.3 with the origin at the take-off point) counts as landed.
     let target_on_ground = c.hover_point.position_ned.z >= -0.3;
-    Ok(Some(Box::new(LqrAutopilot {
+    let mut resume_pwm_us = controller
+        .trim()
+        .controls
+        .to_pwm_us(&settings.ekf.params.pwm_neutral_us);
+    resume_pwm_us[heli_model::controls::THROTTLE] = c.limits.throttle_flight_us;
+    Ok(Some(LqrAutopilot {
         controller,
         target_on_ground,
         last_failsafe: None,
-    })))
+        handed_over: false,
+        resume_pwm_us,
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use heli_control::FailsafeReason;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn after_a_failsafe_the_controller_takes_the_servos_back_from_the_hover_trim() {
+        let settings = crate::settings::shipped();
+        let mut ap = lqr(&settings).unwrap().expect("the shipped file flies");
+        let dt = 1.0 / 75.0;
+        let rate = settings.control.unwrap().limits.rate_us_per_s;
+        let trim = ap.resume_pwm_us;
+        // 2 m off for 2 s: the output leaves the trim.
+        let mut off = ap.controller.trim().state;
+        off.set_position(ap.controller.hover_point().position_ned + Vector3::new(2.0, -1.0, 0.5));
+        let mut last = [0u16; 5];
+        for _ in 0..150 {
+            match ap.command(&off, true, false, dt) {
+                AutopilotOutput::Servo(w) => last = w,
+                AutopilotOutput::Failsafe => panic!("in the envelope"),
+            }
+        }
+        let far = (0..4).any(|k| (f64::from(last[k]) - trim[k]).abs() > 3.0 * rate[k] * dt);
+        assert!(far, "{last:?} vs {trim:?}");
+        // The filter calls its estimate unfit: the pilot gets the servos.
+        assert_eq!(
+            ap.command(&off, false, false, dt),
+            AutopilotOutput::Failsafe
+        );
+        assert_eq!(ap.last_failsafe, Some(FailsafeReason::Unhealthy));
+        // Back: the first command is one rate-limited step from the trim, not from `last`.
+        let AutopilotOutput::Servo(w) = ap.command(&off, true, false, dt) else {
+            panic!("healthy again")
+        };
+        for k in 0..5 {
+            let step = (f64::from(w[k]) - trim[k]).abs();
+            assert!(
+                step <= rate[k] * dt + 0.5,
+                "channel {k}: {w:?} vs trim {trim:?}"
+            );
+        }
+        // And the next one continues from there (no re-seeding while in command).
+        let AutopilotOutput::Servo(w2) = ap.command(&off, true, false, dt) else {
+            panic!("healthy")
+        };
+        for k in 0..4 {
+            assert!((f64::from(w2[k]) - f64::from(w[k])).abs() <= rate[k] * dt + 1.0);
+        }
+    }
 }

@@ -81,6 +81,60 @@ impl Weights {
     }
 }
 
+/// The actuator dynamics between the controller's output and the model's δ, which the LQR design
+/// includes (see `docs/control.md`, "Actuator dynamics").
+///
+/// The model's inputs are the servo *positions* (and, for the pedal, the tail gyro's *output*,
+/// §4.5), but the controller commands the servo *inputs* (the gyro's *order*). A design that
+/// ignores the lag between the two puts the phase margin of the yaw loop below zero: the 2 Hz tail
+/// gyro and a 50 ms servo make the LQR's yaw loop oscillate at about 2 Hz. With the lags in the
+/// design model, the controller carries their states (computed from its own outputs; nothing is
+/// measured) and the gain accounts for them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActuatorModel {
+    /// First-order time constant of the servos on lat, lon, col and ped \[s\], or `None` for
+    /// servos that follow their input at once. Default 50 ms: an ordinary analogue servo
+    /// (≈ 0.12 s per 60°); assumed, to identify.
+    pub servo_tau_s: Option<f64>,
+    /// Cut-off of the tail gyro's low-pass on the pedal order \[Hz\], or `None` for a pedal that
+    /// drives the tail servo directly. Default 2 Hz (paper §4.5: "a 2 Hz low pass filter on the
+    /// pilot's orders with a feedforward on the tail rate-gyroscope"). The gyro's rate feedforward
+    /// is left out of the design: its gain is not published, it only adds yaw damping, and the
+    /// design is checked against 0 … 120 µs/(rad/s) of it.
+    pub tail_gyro_cutoff_hz: Option<f64>,
+}
+
+impl Default for ActuatorModel {
+    fn default() -> Self {
+        Self {
+            servo_tau_s: Some(0.05),
+            tail_gyro_cutoff_hz: Some(2.0),
+        }
+    }
+}
+
+impl ActuatorModel {
+    /// No actuator dynamics: the command is the model's δ (the design before the actuator states
+    /// were added; for tests against an ideal plant).
+    pub const IDEAL: Self = Self {
+        servo_tau_s: None,
+        tail_gyro_cutoff_hz: None,
+    };
+
+    /// Checks that every time constant and cut-off given is finite and > 0.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        for v in [self.servo_tau_s, self.tail_gyro_cutoff_hz]
+            .into_iter()
+            .flatten()
+        {
+            if !(v.is_finite() && v > 0.0) {
+                return Err("actuator time constants and cut-offs must be finite and > 0");
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Actuator limits, the sanity-gate envelope, and the two fixed commands (flight throttle and
 /// the on-ground idle command). PWM widths in µs, channel order lat, lon, col, ped, throttle.
 #[derive(Clone, Copy, Debug, PartialEq)]

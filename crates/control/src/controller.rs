@@ -7,10 +7,10 @@ use heli_model::trim::{hover_trim, HoverTrim, TrimError};
 use heli_model::Parameters;
 use nalgebra::{DMatrix, SMatrix, SVector, Vector3};
 
-use crate::config::{Limits, Weights};
+use crate::config::{ActuatorModel, Limits, Weights};
 use crate::hover::{
-    error_state, linearise, reduced, HoverModel, HoverPoint, INPUT_CHANNELS, N_AUGMENTED, N_INPUTS,
-    N_REDUCED,
+    error_state, linearise, reduced, HoverModel, HoverPoint, INPUT_CHANNELS, N_ACTUATOR, N_FULL,
+    N_INPUTS, N_REDUCED,
 };
 use crate::linalg::{discretise_zoh, lqr_gain, solve_dare, spectral_radius, LinalgError};
 
@@ -33,6 +33,8 @@ pub enum ControlError {
     InvalidWeights(&'static str),
     /// The limits are unusable (message says which rule).
     InvalidLimits(&'static str),
+    /// The actuator model is unusable (message says which rule).
+    InvalidActuators(&'static str),
     /// Discretisation, Riccati or eigenvalue computation failed (e.g. the DARE did not converge
     /// because the weights leave a mode undetectable).
     Linalg(LinalgError),
@@ -51,6 +53,7 @@ impl core::fmt::Display for ControlError {
             ControlError::InvalidHoverPoint => write!(f, "hover point is not finite"),
             ControlError::InvalidWeights(m) => write!(f, "invalid weights: {m}"),
             ControlError::InvalidLimits(m) => write!(f, "invalid limits: {m}"),
+            ControlError::InvalidActuators(m) => write!(f, "invalid actuator model: {m}"),
             ControlError::Linalg(e) => write!(f, "LQR design failed: {e}"),
             ControlError::NotStabilising { spectral_radius } => write!(
                 f,
@@ -120,16 +123,25 @@ pub struct Diagnostics {
     pub error_state: [f64; N_REDUCED],
     /// The unlimited PWM widths the LQR asked for \[µs\].
     pub requested_pwm_us: [f64; N_CONTROLS],
+    /// The actuator states the controller carries, δ \[µs offset\]: servo positions lat, lon,
+    /// col, ped and the tail gyro's low-pass (see [`ActuatorModel`]).
+    pub actuator_us: [f64; N_ACTUATOR],
 }
 
 /// The LQR design at the hover point.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LqrDesign {
-    /// Continuous reduced model (16 states).
+    /// Continuous reduced model (16 states, inputs the model's δ).
     pub model: HoverModel,
-    /// Discrete design model A_d (16×16, or 19×19 with the integrators).
+    /// The actuator dynamics included in the design.
+    pub actuators: ActuatorModel,
+    /// The design states, in design order, as indices of the full state vector ([`N_FULL`],
+    /// [`reduced`]): the 16 physical states, then the integrators (with integral action), then
+    /// the actuator states that the actuator model has.
+    pub states: Vec<usize>,
+    /// Discrete design model A_d (n×n, n = `states.len()`).
     pub a_d: DMatrix<f64>,
-    /// Discrete design model B_d (n×4).
+    /// Discrete design model B_d (n×4), inputs the commands (servo inputs; the pedal order).
     pub b_d: DMatrix<f64>,
     /// Q (n×n, diagonal).
     pub q: DMatrix<f64>,
@@ -150,38 +162,134 @@ pub struct LqrDesign {
 impl LqrDesign {
     /// True when the design includes the three position integrators.
     pub fn has_integral(&self) -> bool {
-        self.a_d.nrows() == N_AUGMENTED
+        self.states.contains(&reduced::IX)
     }
 }
 
-/// Computes the trim and the LQR design at `hover` (no limits involved).
+/// Servo-position state of each controller input (lat, lon, col, ped).
+const SERVO_STATES: [usize; N_INPUTS] = [
+    reduced::SERVO_LAT,
+    reduced::SERVO_LON,
+    reduced::SERVO_COL,
+    reduced::SERVO_PED,
+];
+
+/// The continuous model with the actuator dynamics: states the 16 physical ones followed by the
+/// actuator states of `act` (returned as indices of the full vector, [`reduced`]); inputs the
+/// commands (lat, lon, col servo inputs and the pedal order), as µs offsets.
+///
+/// Each servo is δ̇ = (input − δ)/τ; the tail gyro's low-pass is ḟ = 2πf_c (order − f), and f is
+/// the tail servo's input (or δ_ped itself without a servo model). The physical states see the
+/// last stage of each chain through the model's B.
+pub fn actuated_model(
+    model: &HoverModel,
+    act: &ActuatorModel,
+) -> (DMatrix<f64>, DMatrix<f64>, Vec<usize>) {
+    let mut states: Vec<usize> = (0..N_REDUCED).collect();
+    if act.servo_tau_s.is_some() {
+        states.extend(SERVO_STATES);
+    }
+    if act.tail_gyro_cutoff_hz.is_some() {
+        states.push(reduced::GYRO);
+    }
+    let n = states.len();
+    let at = |slot: usize| states.iter().position(|s| *s == slot);
+    let mut f = DMatrix::<f64>::zeros(n, n);
+    let mut g = DMatrix::<f64>::zeros(n, N_INPUTS);
+    f.view_mut((0, 0), (N_REDUCED, N_REDUCED))
+        .copy_from(&model.a);
+    let gyro = at(reduced::GYRO);
+    if let (Some(i), Some(fc)) = (gyro, act.tail_gyro_cutoff_hz) {
+        let w = core::f64::consts::TAU * fc;
+        f[(i, i)] = -w;
+        g[(i, 3)] = w;
+    }
+    for c in 0..N_INPUTS {
+        // What feeds the channel's servo (or δ itself): the command, or the gyro's low-pass.
+        let feed = if c == 3 { gyro } else { None };
+        let b = model.b.column(c);
+        match (act.servo_tau_s, at(SERVO_STATES[c])) {
+            (Some(tau), Some(i)) => {
+                f[(i, i)] = -1.0 / tau;
+                match feed {
+                    Some(j) => f[(i, j)] = 1.0 / tau,
+                    None => g[(i, c)] = 1.0 / tau,
+                }
+                let mut col = f.view_mut((0, i), (N_REDUCED, 1));
+                col += b;
+            }
+            _ => match feed {
+                Some(j) => {
+                    let mut col = f.view_mut((0, j), (N_REDUCED, 1));
+                    col += b;
+                }
+                None => {
+                    let mut col = g.view_mut((0, c), (N_REDUCED, 1));
+                    col += b;
+                }
+            },
+        }
+    }
+    (f, g, states)
+}
+
+/// Computes the trim and the LQR design at `hover` (no limits involved), with the default
+/// [`ActuatorModel`].
 pub fn design(
     params: &Parameters,
     weights: &Weights,
+    hover: &HoverPoint,
+) -> Result<(HoverTrim, LqrDesign), ControlError> {
+    design_with_actuators(params, weights, &ActuatorModel::default(), hover)
+}
+
+/// Computes the trim and the LQR design at `hover` with the actuator dynamics `actuators`.
+pub fn design_with_actuators(
+    params: &Parameters,
+    weights: &Weights,
+    actuators: &ActuatorModel,
     hover: &HoverPoint,
 ) -> Result<(HoverTrim, LqrDesign), ControlError> {
     if !(hover.position_ned.iter().all(|v| v.is_finite()) && hover.yaw_rad.is_finite()) {
         return Err(ControlError::InvalidHoverPoint);
     }
     weights.validate().map_err(ControlError::InvalidWeights)?;
+    actuators
+        .validate()
+        .map_err(ControlError::InvalidActuators)?;
     let trim = hover_trim(params, hover.position_ned, hover.yaw_rad).map_err(ControlError::Trim)?;
     let model = linearise(params, &trim, hover.yaw_rad);
-    let (ad16, bd16) = discretise_zoh(&model.a, &model.b, DESIGN_TS_S)?;
-    let (a_d, b_d) = if weights.integral.is_some() {
-        // ξ_{k+1} = ξ_k + Ts·e_p,k, exactly as HoverController::command integrates.
-        let mut a = DMatrix::<f64>::zeros(N_AUGMENTED, N_AUGMENTED);
-        a.view_mut((0, 0), (N_REDUCED, N_REDUCED)).copy_from(&ad16);
-        for k in 0..3 {
-            a[(reduced::IX + k, reduced::EX + k)] = DESIGN_TS_S;
-            a[(reduced::IX + k, reduced::IX + k)] = 1.0;
+    let (fc, gc, cont) = actuated_model(&model, actuators);
+    let (adc, bdc) = discretise_zoh(&fc, &gc, DESIGN_TS_S)?;
+    // Design order: physical states, integrators, actuator states.
+    let mut states: Vec<usize> = (0..N_REDUCED).collect();
+    if weights.integral.is_some() {
+        states.extend([reduced::IX, reduced::IY, reduced::IZ]);
+    }
+    states.extend(cont.iter().copied().filter(|s| *s >= N_REDUCED));
+    let n = states.len();
+    let at = |slot: usize| states.iter().position(|s| *s == slot).unwrap_or(0);
+    let mut a_d = DMatrix::<f64>::zeros(n, n);
+    let mut b_d = DMatrix::<f64>::zeros(n, N_INPUTS);
+    for (ci, si) in cont.iter().enumerate() {
+        for (cj, sj) in cont.iter().enumerate() {
+            a_d[(at(*si), at(*sj))] = adc[(ci, cj)];
         }
-        let mut b = DMatrix::<f64>::zeros(N_AUGMENTED, N_INPUTS);
-        b.view_mut((0, 0), (N_REDUCED, N_INPUTS)).copy_from(&bd16);
-        (a, b)
-    } else {
-        (ad16, bd16)
-    };
-    let q = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(weights.q_diagonal()));
+        for k in 0..N_INPUTS {
+            b_d[(at(*si), k)] = bdc[(ci, k)];
+        }
+    }
+    if weights.integral.is_some() {
+        // ξ_{k+1} = ξ_k + Ts·e_p,k, exactly as HoverController::command integrates.
+        for k in 0..3 {
+            a_d[(at(reduced::IX + k), reduced::EX + k)] = DESIGN_TS_S;
+            a_d[(at(reduced::IX + k), at(reduced::IX + k))] = 1.0;
+        }
+    }
+    // The actuator states are not weighted: they are stable, and the cost is on what they move.
+    let mut qd = weights.q_diagonal();
+    qd.resize(n, 0.0);
+    let q = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(qd));
     let r = DMatrix::from_diagonal(&nalgebra::DVector::from_row_slice(&weights.input));
     let sol = solve_dare(&a_d, &b_d, &q, &r)?;
     let k = lqr_gain(&a_d, &b_d, &r, &sol.p)?;
@@ -195,6 +303,8 @@ pub fn design(
         trim,
         LqrDesign {
             model,
+            actuators: *actuators,
+            states,
             a_d,
             b_d,
             q,
@@ -217,9 +327,12 @@ pub struct HoverController {
     limits: Limits,
     trim: HoverTrim,
     design: LqrDesign,
-    /// K on the 19-state vector (zero integrator columns when integral action is off).
-    gain: SMatrix<f64, N_INPUTS, N_AUGMENTED>,
+    /// K on the full state vector ([`N_FULL`]; zero columns for the states the design lacks).
+    gain: SMatrix<f64, N_INPUTS, N_FULL>,
     integrator: Vector3<f64>,
+    /// The actuator states, δ [µs offset] (servo lat, lon, col, ped; tail gyro low-pass),
+    /// propagated from the controller's own outputs.
+    actuator: [f64; N_ACTUATOR],
     last_pwm: [f64; N_CONTROLS],
     on_ground: bool,
     diagnostics: Diagnostics,
@@ -227,22 +340,47 @@ pub struct HoverController {
 
 impl HoverController {
     /// Trims the model at `hover_point`, linearises, discretises at [`DESIGN_TS_S`] and solves
-    /// the LQR. The rate limiter starts from the trim command (see
-    /// [`HoverController::seed_output`]); the landing switches start open (in flight).
+    /// the LQR, with the default [`ActuatorModel`]. The rate limiter starts from the trim command
+    /// (see [`HoverController::seed_output`]); the landing switches start open (in flight).
     pub fn new(
         params: Parameters,
         weights: Weights,
         limits: Limits,
         hover_point: HoverPoint,
     ) -> Result<Self, ControlError> {
+        Self::with_actuators(
+            params,
+            weights,
+            ActuatorModel::default(),
+            limits,
+            hover_point,
+        )
+    }
+
+    /// As [`HoverController::new`], with the actuator dynamics `actuators` in the design.
+    pub fn with_actuators(
+        params: Parameters,
+        weights: Weights,
+        actuators: ActuatorModel,
+        limits: Limits,
+        hover_point: HoverPoint,
+    ) -> Result<Self, ControlError> {
         limits.validate().map_err(ControlError::InvalidLimits)?;
-        let (trim, design) = design(&params, &weights, &hover_point)?;
-        let mut gain = SMatrix::<f64, N_INPUTS, N_AUGMENTED>::zeros();
+        let (trim, design) = design_with_actuators(&params, &weights, &actuators, &hover_point)?;
+        let mut gain = SMatrix::<f64, N_INPUTS, N_FULL>::zeros();
         for i in 0..N_INPUTS {
-            for j in 0..design.k.ncols() {
-                gain[(i, j)] = design.k[(i, j)];
+            for (j, slot) in design.states.iter().enumerate() {
+                gain[(i, *slot)] = design.k[(i, j)];
             }
         }
+        let t = trim.controls;
+        let actuator = [
+            t.delta_lat,
+            t.delta_lon,
+            t.delta_col,
+            t.delta_ped,
+            t.delta_ped,
+        ];
         let mut last_pwm = trim.controls.to_pwm_us(&params.pwm_neutral_us);
         last_pwm[THROTTLE] = limits.throttle_flight_us;
         for (k, v) in last_pwm.iter_mut().enumerate() {
@@ -256,6 +394,7 @@ impl HoverController {
             design,
             gain,
             integrator: Vector3::zeros(),
+            actuator,
             last_pwm,
             on_ground: false,
             diagnostics: Diagnostics::default(),
@@ -278,10 +417,15 @@ impl HoverController {
     pub fn limits(&self) -> &Limits {
         &self.limits
     }
-    /// K on the 19-state vector [e_p, V, δθ, Ω, a, b, c, d, ξ] (integrator columns zero when
-    /// integral action is off).
-    pub fn gain(&self) -> &SMatrix<f64, N_INPUTS, N_AUGMENTED> {
+    /// K on the full state vector [e_p, V, δθ, Ω, a, b, c, d, ξ, servo lat, lon, col, ped,
+    /// gyro] (indices in [`reduced`]; zero columns for the states the design lacks).
+    pub fn gain(&self) -> &SMatrix<f64, N_INPUTS, N_FULL> {
         &self.gain
+    }
+    /// The actuator states the controller carries, δ \[µs offset\] (servo lat, lon, col, ped;
+    /// tail gyro low-pass).
+    pub fn actuator_us(&self) -> [f64; N_ACTUATOR] {
+        self.actuator
     }
     /// The position-error integrator ξ (heading frame) [m·s].
     pub fn integrator(&self) -> Vector3<f64> {
@@ -306,13 +450,67 @@ impl HoverController {
     }
 
     /// Sets the rate limiter's reference to the servo widths actually applied (e.g. the
-    /// safety pilot's captured PWM at hand-over). Values are clipped to the limits; non-finite
-    /// values keep the previous reference.
+    /// safety pilot's captured PWM at hand-over), and the actuator states to those widths held
+    /// (servos at rest). Values are clipped to the limits; non-finite values keep the previous
+    /// reference.
     pub fn seed_output(&mut self, pwm_us: [f64; N_CONTROLS]) {
         for (k, v) in pwm_us.iter().enumerate() {
             if v.is_finite() {
                 self.last_pwm[k] = v.clamp(self.limits.pwm_min_us[k], self.limits.pwm_max_us[k]);
             }
+        }
+        let n = &self.params.pwm_neutral_us;
+        for (i, ch) in INPUT_CHANNELS.iter().enumerate() {
+            self.actuator[i] = self.last_pwm[*ch] - n[*ch];
+        }
+        self.actuator[4] = self.last_pwm[PED] - n[PED];
+    }
+
+    /// Advances the actuator states by `dt_s` with the last output held (the exact solution of
+    /// the first-order lags of [`ActuatorModel`]; states the model lacks follow the output).
+    fn propagate_actuators(&mut self, dt_s: f64) {
+        let n = &self.params.pwm_neutral_us;
+        let u: [f64; N_INPUTS] = core::array::from_fn(|i| {
+            let ch = INPUT_CHANNELS[i];
+            self.last_pwm[ch] - n[ch]
+        });
+        let m = self.design.actuators;
+        let lag = |x: f64, target: f64, rate: f64| target + (x - target) * (-rate * dt_s).exp();
+        // Tail gyro low-pass, and the tail servo that follows it: for a constant order u,
+        // e_f = f − u decays as e^{−ωt} and e_s = s − u as
+        // e_s0·e^{−at} + e_f0·a/(a − ω)·(e^{−ωt} − e^{−at}) (a = 1/τ; a·t·e^{−at} when a = ω).
+        let f0 = self.actuator[4];
+        match m.tail_gyro_cutoff_hz {
+            Some(fc) => {
+                let w = core::f64::consts::TAU * fc;
+                self.actuator[4] = lag(f0, u[3], w);
+                if let Some(tau) = m.servo_tau_s {
+                    let a = 1.0 / tau;
+                    let (ef0, es0) = (f0 - u[3], self.actuator[3] - u[3]);
+                    let (ew, ea) = ((-w * dt_s).exp(), (-a * dt_s).exp());
+                    let cross = if (a - w).abs() > 1e-9 * a {
+                        a / (a - w) * (ew - ea)
+                    } else {
+                        a * dt_s * ea
+                    };
+                    self.actuator[3] = u[3] + es0 * ea + ef0 * cross;
+                } else {
+                    self.actuator[3] = self.actuator[4];
+                }
+            }
+            None => {
+                self.actuator[4] = u[3];
+                self.actuator[3] = match m.servo_tau_s {
+                    Some(tau) => lag(self.actuator[3], u[3], 1.0 / tau),
+                    None => u[3],
+                };
+            }
+        }
+        for (a, ui) in self.actuator.iter_mut().zip(u).take(3) {
+            *a = match m.servo_tau_s {
+                Some(tau) => lag(*a, ui, 1.0 / tau),
+                None => ui,
+            };
         }
     }
 
@@ -322,12 +520,14 @@ impl HoverController {
     }
 
     /// One control cycle. `estimate`: the navigation state; `healthy`: the caller's verdict on
-    /// it; `dt_s`: time since the previous call \[s\] (rate limits and integrator).
+    /// it; `dt_s`: time since the previous call \[s\] (rate limits, integrator, actuator states).
     ///
-    /// Order: the sanity gate (health, finiteness, quaternion, time step), then the on-ground
-    /// mode, then the envelope, then δ = δ_trim − K x, a finiteness check, rate limits and
-    /// saturation. A failsafe request leaves the controller's memory (integrator, rate-limiter
-    /// reference) untouched and is not latched: the caller owns the failsafe logic.
+    /// Order: the sanity gate (health, finiteness, quaternion, time step), then the actuator
+    /// states advance by `dt_s` with the last output held, then the on-ground mode, then the
+    /// envelope, then δ = δ_trim − K x, a finiteness check, rate limits and saturation. A
+    /// failsafe request leaves the integrator and the rate-limiter reference untouched and is not
+    /// latched: the caller owns the failsafe logic, and should [`HoverController::seed_output`]
+    /// the widths the servos hold when it gives the controller the servos back.
     pub fn command(&mut self, estimate: &State23, healthy: bool, dt_s: f64) -> ControlOutput {
         self.diagnostics = Diagnostics {
             on_ground: self.on_ground,
@@ -346,6 +546,9 @@ impl HoverController {
         if !(dt_s.is_finite() && dt_s >= 0.0) {
             return ControlOutput::RequestFailsafe(FailsafeReason::InvalidTimeStep);
         }
+        // The servos moved towards the last output since the previous call.
+        self.propagate_actuators(dt_s);
+        self.diagnostics.actuator_us = self.actuator;
         if self.on_ground {
             self.integrator = Vector3::zeros();
             let target = self.limits.ground_pwm_us;
@@ -356,10 +559,21 @@ impl HoverController {
             return ControlOutput::RequestFailsafe(reason);
         }
         let x16 = error_state(estimate, &self.trim.state, &self.hover);
-        let mut x = SVector::<f64, N_AUGMENTED>::zeros();
+        let mut x = SVector::<f64, N_FULL>::zeros();
         x.fixed_rows_mut::<N_REDUCED>(0).copy_from(&x16);
         x.fixed_rows_mut::<3>(reduced::IX)
             .copy_from(&self.integrator);
+        let t = &self.trim.controls;
+        let trim_act = [
+            t.delta_lat,
+            t.delta_lon,
+            t.delta_col,
+            t.delta_ped,
+            t.delta_ped,
+        ];
+        for (k, trim_k) in trim_act.iter().enumerate() {
+            x[reduced::SERVO_LAT + k] = self.actuator[k] - trim_k;
+        }
         let du = self.gain * x;
         let trim_pwm = self.trim.controls.to_pwm_us(&self.params.pwm_neutral_us);
         let mut target = trim_pwm;
@@ -443,7 +657,7 @@ impl HoverController {
 #[cfg(test)]
 impl HoverController {
     /// Test hook: corrupt the gain to exercise the non-finite-product gate.
-    pub(crate) fn gain_mut(&mut self) -> &mut SMatrix<f64, N_INPUTS, N_AUGMENTED> {
+    pub(crate) fn gain_mut(&mut self) -> &mut SMatrix<f64, N_INPUTS, N_FULL> {
         &mut self.gain
     }
 }

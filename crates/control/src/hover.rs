@@ -11,6 +11,9 @@
 //! | 9–11 | Ω | body rates (trim: 0) | rad/s |
 //! | 12–15 | a, b, c, d | rotor states minus their trim values | rad |
 //!
+//! The design appends the integrators (16–18) and the actuator states (19–23: the four servo
+//! positions and the tail gyro's low-pass, µs; see [`crate::ActuatorModel`]).
+//!
 //! Linearisation: x_full = x_trim + G x_r and x_r = E (x_full − x_trim) to first order, with
 //! E G = I₁₆. A_r = E A G and B_r = E B (first four columns), where A, B are heli-model's exact
 //! Jacobians at the trim. For the attitude, q = q_t ⊗ (1, δθ/2) gives ∂q/∂δθ = ½ L(q_t)[:, 1..4]
@@ -64,12 +67,27 @@ pub mod reduced {
     pub const IY: usize = 17;
     /// Integral of the position error, z.
     pub const IZ: usize = 18;
+    /// Lateral-cyclic servo position δ_lat − δ_lat,trim (with a servo model).
+    pub const SERVO_LAT: usize = 19;
+    /// Longitudinal-cyclic servo position δ_lon − δ_lon,trim.
+    pub const SERVO_LON: usize = 20;
+    /// Collective servo position δ_col − δ_col,trim.
+    pub const SERVO_COL: usize = 21;
+    /// Tail servo position δ_ped − δ_ped,trim (the model's δ_ped).
+    pub const SERVO_PED: usize = 22;
+    /// Tail gyro low-pass output (the order, filtered) minus δ_ped,trim (with a tail-gyro model).
+    pub const GYRO: usize = 23;
 }
 
 /// Number of reduced physical states.
 pub const N_REDUCED: usize = 16;
 /// Number of states with the three position integrators.
 pub const N_AUGMENTED: usize = 19;
+/// Number of actuator states (four servos and the tail gyro's low-pass).
+pub const N_ACTUATOR: usize = 5;
+/// Every state the gain can act on: the physical states, the integrators and the actuator states
+/// (indices in [`reduced`]); a design uses a subset, and the gain's other columns are zero.
+pub const N_FULL: usize = N_AUGMENTED + N_ACTUATOR;
 /// Number of controller inputs (δ_lat, δ_lon, δ_col, δ_ped).
 pub const N_INPUTS: usize = 4;
 /// Model-control indices of the controller inputs, in order.

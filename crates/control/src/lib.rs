@@ -6,8 +6,9 @@
 //!   inputs δ_lat, δ_lon, δ_col, δ_ped.
 //! * [`linalg`]: matrix exponential (scaling and squaring, [6/6] Padé), zero-order-hold
 //!   discretisation, DARE by structured doubling, LQR gain, spectral radius.
-//! * [`config`]: [`Weights`] (Q and R diagonals in named groups) and [`Limits`] (saturation,
-//!   rate limits, sanity-gate envelope, flight throttle, on-ground command).
+//! * [`config`]: [`Weights`] (Q and R diagonals in named groups), [`ActuatorModel`] (the servo
+//!   and tail-gyro lags the design includes) and [`Limits`] (saturation, rate limits,
+//!   sanity-gate envelope, flight throttle, on-ground command).
 //! * [`controller`]: [`HoverController`], whose [`HoverController::command`] returns a
 //!   [`ControlOutput`]: a saturated, rate-limited command, or a failsafe request with a typed
 //!   [`FailsafeReason`].
@@ -21,10 +22,10 @@ pub mod controller;
 pub mod hover;
 pub mod linalg;
 
-pub use config::{Limits, Weights};
+pub use config::{ActuatorModel, Limits, Weights};
 pub use controller::{
-    design, ControlError, ControlOutput, Diagnostics, FailsafeReason, HoverController, LqrDesign,
-    DESIGN_TS_S,
+    actuated_model, design, design_with_actuators, ControlError, ControlOutput, Diagnostics,
+    FailsafeReason, HoverController, LqrDesign, DESIGN_TS_S,
 };
 pub use hover::{HoverModel, HoverPoint};
 pub use linalg::LinalgError;

@@ -2,9 +2,9 @@
 //! nonlinear closed-loop simulations (offset recovery, constant force), the sanity gate,
 //! saturation, rate limits and the on-ground mode.
 
-use heli_model::controls::{COL, LAT, LON, THROTTLE};
+use heli_model::controls::{COL, LAT, LON, PED, THROTTLE};
 use heli_model::state::{self as st, State23};
-use heli_model::{rk4_step, Controls, Parameters};
+use heli_model::{rk4_step, Controls, Parameters, TailGyro};
 use nalgebra::{DMatrix, UnitQuaternion, Vector3};
 
 use crate::hover::{error_state, reduced, HoverPoint};
@@ -46,14 +46,50 @@ struct Run {
     max_pos_err: f64,
 }
 
-/// Full nonlinear model by RK4 at 500 Hz, controller at 75 Hz with the command held (ZOH);
-/// perfect state knowledge (the unknown-force states are hidden from the controller).
-fn simulate(c: &mut HoverController, x0: State23, duration: f64, force_body: Vector3<f64>) -> Run {
+/// The actuators of the simulated plant, between the controller's command and the model's δ.
+#[derive(Clone, Copy, Debug)]
+struct Plant {
+    /// Servo first-order lag on lat, lon, col and ped \[s\] (`None`: the servo follows at once).
+    servo_tau_s: Option<f64>,
+    /// Tail gyro (§4.5): low-pass cut-off on the pedal order \[Hz\] and yaw-rate gain
+    /// [µs/(rad/s)] (`None`: the order is δ_ped).
+    tail_gyro: Option<(f64, f64)>,
+}
+
+/// The command is the model's δ.
+const IDEAL_PLANT: Plant = Plant {
+    servo_tau_s: None,
+    tail_gyro: None,
+};
+
+/// heli-sim's truth: 50 ms servos, the 2 Hz tail gyro with 60 µs/(rad/s) of rate feedback.
+const SIM_PLANT: Plant = Plant {
+    servo_tau_s: Some(0.05),
+    tail_gyro: Some((2.0, 60.0)),
+};
+
+/// Full nonlinear model by RK4 at 500 Hz, controller at 75 Hz with the command held (ZOH), the
+/// plant's actuators between the command and δ; perfect state knowledge (the unknown-force
+/// states are hidden from the controller).
+fn simulate(
+    c: &mut HoverController,
+    x0: State23,
+    duration: f64,
+    force_body: Vector3<f64>,
+    plant: Plant,
+) -> Run {
     let p = Parameters::paper_airframe();
     let dt = 1.0 / 500.0;
     let steps = (duration / dt).round() as usize;
     let mut x = x0;
     let mut u = c.trim().controls;
+    // Actuator states: servo positions (δ) and the tail gyro, at the trim.
+    let mut servo = u.to_array();
+    let mut gyro = plant.tail_gyro.map(|(fc, kr)| {
+        let mut g = TailGyro::new(fc, kr);
+        g.filtered = u.delta_ped;
+        g
+    });
     let mut next_ctrl = 0.0;
     let (mut cycles, mut sat, mut sat_late, mut failsafes) = (0usize, 0usize, 0usize, 0usize);
     let mut settle_time = 0.0;
@@ -79,9 +115,21 @@ fn simulate(c: &mut HoverController, x0: State23, duration: f64, force_body: Vec
             }
             next_ctrl += DESIGN_TS_S;
         }
+        // The actuators: the tail gyro turns the pedal order into the tail servo's input.
+        let mut input = u.to_array();
+        if let Some(g) = gyro.as_mut() {
+            input[PED] = g.step(input[PED], x[st::R], dt);
+        }
+        for k in [LAT, LON, COL, PED] {
+            servo[k] = match plant.servo_tau_s {
+                Some(tau) => input[k] + (servo[k] - input[k]) * (-dt / tau).exp(),
+                None => input[k],
+            };
+        }
+        let applied = Controls::from_array(servo);
         // A constant force: hold the Gauss-Markov state at its value.
         x.set_unknown_force(force_body);
-        x = rk4_step(&x, &u, &p, dt, false);
+        x = rk4_step(&x, &applied, &p, dt, false);
         let pe = (x.position() - target).norm();
         max_pos_err = max_pos_err.max(pe);
         let ae = x.quaternion().angle_to(&trim_q);
@@ -400,23 +448,39 @@ fn reduction_and_expansion_are_consistent_with_the_error_state() {
 
 #[test]
 fn recovers_from_a_2m_5deg_offset_within_20s_without_persistent_saturation() {
-    let mut c = controller(Weights::default());
-    let x0 = offset_start(&c);
-    let e0 = (x0.position() - c.hover_point().position_ned).norm();
-    assert!((e0 - 2.0).abs() < 1e-12);
-    let r = simulate(&mut c, x0, 20.0, Vector3::zeros());
-    println!(
-        "settled (0.2 m, 1°) after {:.2} s; final {:.4} m, {:.4}°; saturated {:.1}% of cycles",
-        r.settle_time,
-        r.final_pos_err,
-        r.final_att_err.to_degrees(),
-        100.0 * r.saturated_fraction
-    );
-    assert_eq!(r.failsafes, 0);
-    assert!(r.settle_time < 20.0);
-    assert!(r.final_pos_err < 0.2 && r.final_att_err < 1f64.to_radians());
-    assert!(r.saturated_fraction < 0.05 && r.saturated_late == 0);
-    assert!(r.max_pos_err < 2.5, "overshoot {}", r.max_pos_err);
+    // The design without actuator dynamics on the ideal plant, and the default design on the
+    // simulator's actuators (50 ms servos, the 2 Hz tail gyro with its rate feedback).
+    for (actuators, plant) in [
+        (ActuatorModel::IDEAL, IDEAL_PLANT),
+        (ActuatorModel::default(), SIM_PLANT),
+    ] {
+        let mut c = HoverController::with_actuators(
+            Parameters::paper_airframe(),
+            Weights::default(),
+            actuators,
+            Limits::default(),
+            hover_point(),
+        )
+        .expect("design");
+        let x0 = offset_start(&c);
+        let e0 = (x0.position() - c.hover_point().position_ned).norm();
+        assert!((e0 - 2.0).abs() < 1e-12);
+        let r = simulate(&mut c, x0, 20.0, Vector3::zeros(), plant);
+        println!(
+            "{plant:?}: settled (0.2 m, 1°) after {:.2} s; final {:.4} m, {:.4}°; saturated {:.1}% \
+             of cycles; peak {:.3} m",
+            r.settle_time,
+            r.final_pos_err,
+            r.final_att_err.to_degrees(),
+            100.0 * r.saturated_fraction,
+            r.max_pos_err
+        );
+        assert_eq!(r.failsafes, 0);
+        assert!(r.settle_time < 20.0);
+        assert!(r.final_pos_err < 0.2 && r.final_att_err < 1f64.to_radians());
+        assert!(r.saturated_fraction < 0.05 && r.saturated_late == 0);
+        assert!(r.max_pos_err < 2.5, "overshoot {}", r.max_pos_err);
+    }
 }
 
 #[test]
@@ -425,7 +489,7 @@ fn constant_unknown_force_is_rejected_by_the_integrator() {
     let f = Vector3::new(5.0, 0.0, 0.0);
     let mut c = controller(Weights::default());
     let x0 = c.trim().state;
-    let r = simulate(&mut c, x0, 30.0, f);
+    let r = simulate(&mut c, x0, 30.0, f, SIM_PLANT);
     println!(
         "with integral: peak {:.3} m, error after 30 s {:.2e} m",
         r.max_pos_err, r.final_pos_err
@@ -435,22 +499,26 @@ fn constant_unknown_force_is_rejected_by_the_integrator() {
     assert_eq!(r.failsafes, 0);
 
     // Without integral action the error settles where the linear closed loop predicts:
-    // x_ss = (I − A_cl)⁻¹ B_w,d F.
+    // x_ss = (I − A_cl)⁻¹ B_w,d F, on the model with the actuator states (the tail gyro's rate
+    // feedback is zero in the steady state).
     let mut c = controller(Weights {
         integral: None,
         ..Weights::default()
     });
     let x0 = c.trim().state;
-    let r = simulate(&mut c, x0, 30.0, f);
+    let r = simulate(&mut c, x0, 30.0, f, SIM_PLANT);
     let d = c.design();
-    let mut bb = DMatrix::<f64>::zeros(16, 7);
-    bb.view_mut((0, 0), (16, 4)).copy_from(&d.model.b);
+    let (fc, gc, states) = actuated_model(&d.model, &d.actuators);
+    assert_eq!(states, d.states);
+    let n = states.len();
+    let mut bb = DMatrix::<f64>::zeros(n, 7);
+    bb.view_mut((0, 0), (n, 4)).copy_from(&gc);
     bb.view_mut((0, 4), (16, 3)).copy_from(&d.model.b_force);
-    let (ad, bbd) = discretise_zoh(&d.model.a, &bb, DESIGN_TS_S).unwrap();
+    let (ad, bbd) = discretise_zoh(&fc, &bb, DESIGN_TS_S).unwrap();
     let bwd = bbd.columns(4, 3).into_owned();
     let acl = &ad - bbd.columns(0, 4) * &d.k;
     let fv = DMatrix::from_column_slice(3, 1, &[f.x, f.y, f.z]);
-    let xss = (DMatrix::<f64>::identity(16, 16) - acl)
+    let xss = (DMatrix::<f64>::identity(n, n) - acl)
         .lu()
         .solve(&(bwd * fv))
         .unwrap();
@@ -461,6 +529,189 @@ fn constant_unknown_force_is_rejected_by_the_integrator() {
     );
     assert!(r.final_pos_err > 0.3);
     assert!((r.final_pos_err - predicted).abs() < 0.05 * predicted);
+}
+
+// ---------------------------------------------------------------- actuator dynamics
+
+/// The linear closed loop of `design`'s gain on a plant with servos of time constant `tau_s`,
+/// the tail gyro (2 Hz low-pass, rate gain `kr`) and a pure delay `delay_s` between the state
+/// sample and the servo update, one 75 Hz cycle per step. The controller carries the design's
+/// integrators and actuator states (propagated from its own commands, as
+/// `HoverController::command` does). State: plant [x16, servos 4, gyro], then the controller's
+/// design states beyond the first 16, then the previous command.
+fn closed_loop_on_actuators(d: &LqrDesign, tau_s: f64, kr: f64, delay_s: f64) -> DMatrix<f64> {
+    let ts = DESIGN_TS_S;
+    // Plant: continuous [x16, servo lat, lon, col, ped, gyro].
+    let np = 21;
+    let mut f = DMatrix::<f64>::zeros(np, np);
+    let mut g = DMatrix::<f64>::zeros(np, 4);
+    f.view_mut((0, 0), (16, 16)).copy_from(&d.model.a);
+    f.view_mut((0, 16), (16, 4)).copy_from(&d.model.b);
+    for k in 0..4 {
+        f[(16 + k, 16 + k)] = -1.0 / tau_s;
+    }
+    for k in 0..3 {
+        g[(16 + k, k)] = 1.0 / tau_s;
+    }
+    let w = core::f64::consts::TAU * 2.0;
+    f[(20, 20)] = -w;
+    g[(20, 3)] = w;
+    f[(19, 20)] = 1.0 / tau_s;
+    f[(19, reduced::R)] = kr / tau_s;
+    // The command changes `delay_s` into the step: y+ = Φ y + Γ₁ u_prev + Γ₀ u.
+    let zoh = |h: f64| discretise_zoh(&f, &g, h).unwrap();
+    let (phi_a, gam_a) = zoh(delay_s);
+    let (phi_b, gam_b) = zoh(ts - delay_s);
+    let phi = &phi_b * &phi_a;
+    let g1 = &phi_b * &gam_a;
+    let g0 = gam_b;
+    // Controller: design state s = [x16 (from the plant), the rest (its own)].
+    let nd = d.states.len();
+    let nc = nd - 16;
+    let n = np + nc + 4;
+    let mut sel = DMatrix::<f64>::zeros(nd, n);
+    for i in 0..16 {
+        sel[(i, i)] = 1.0;
+    }
+    for i in 0..nc {
+        sel[(16 + i, np + i)] = 1.0;
+    }
+    let ku = -&d.k * &sel; // u = −K s
+    let mut cl = DMatrix::<f64>::zeros(n, n);
+    let top = {
+        let mut m = DMatrix::<f64>::zeros(np, n);
+        m.view_mut((0, 0), (np, np)).copy_from(&phi);
+        m.view_mut((0, np + nc), (np, 4)).copy_from(&g1);
+        m + &g0 * &ku
+    };
+    cl.view_mut((0, 0), (np, n)).copy_from(&top);
+    let own = d.a_d.view((16, 0), (nc, nd)).into_owned() * &sel
+        + d.b_d.view((16, 0), (nc, 4)).into_owned() * &ku;
+    cl.view_mut((np, 0), (nc, n)).copy_from(&own);
+    cl.view_mut((np + nc, 0), (4, n)).copy_from(&ku);
+    cl
+}
+
+/// Spectral radius, and the smallest damping ratio of the modes above 0.3 Hz.
+fn radius_and_damping(m: &DMatrix<f64>) -> (f64, f64) {
+    // Balance first (the actuator and command states are scaled in µs), then the Schur form.
+    let n = m.nrows();
+    let mut b = m.clone();
+    for _ in 0..20 {
+        for i in 0..n {
+            let c: f64 = (0..n).filter(|&j| j != i).map(|j| b[(j, i)].abs()).sum();
+            let r: f64 = (0..n).filter(|&j| j != i).map(|j| b[(i, j)].abs()).sum();
+            if c > 0.0 && r > 0.0 {
+                let s = (r / c).sqrt();
+                for j in 0..n {
+                    b[(j, i)] *= s;
+                    b[(i, j)] /= s;
+                }
+            }
+        }
+    }
+    let eig = nalgebra::Schur::try_new(b, 1e-13, 100_000)
+        .expect("Schur form")
+        .complex_eigenvalues();
+    let rho = eig.iter().map(|z| z.norm()).fold(0.0, f64::max);
+    let zeta = eig
+        .iter()
+        .filter(|z| z.norm() > 1e-9)
+        .map(|z| z.ln() / DESIGN_TS_S)
+        .filter(|s| s.im.abs() / core::f64::consts::TAU > 0.3)
+        .map(|s| -s.re / s.norm())
+        .fold(f64::INFINITY, f64::min);
+    (rho, zeta)
+}
+
+#[test]
+fn the_yaw_loop_needs_the_actuator_dynamics_in_the_design() {
+    let design_for = |a: ActuatorModel, w: Weights| {
+        design_with_actuators(&Parameters::paper_airframe(), &w, &a, &hover_point())
+            .unwrap()
+            .1
+    };
+    // The shipped configuration's weights (config/paper-heli.toml) and the defaults.
+    let shipped = Weights {
+        position: [1.0; 3],
+        velocity: [1.0; 3],
+        attitude: [100.0; 3],
+        rates: [4.0; 3],
+        rotor: [0.0; 4],
+        input: [1e-4; 4],
+        ..Weights::default()
+    };
+    for w in [shipped, Weights::default()] {
+        // Without the actuator model the yaw loop is unstable on the simulator's actuators
+        // (≈ 2 Hz) unless the gyro's rate feedback happens to be strong enough.
+        let ideal = design_for(ActuatorModel::IDEAL, w);
+        for kr in [0.0, 30.0] {
+            let (rho, _) = radius_and_damping(&closed_loop_on_actuators(&ideal, 0.05, kr, 0.006));
+            println!("ideal design, K_r {kr}: ρ = {rho:.5}");
+            assert!(rho > 1.0, "K_r {kr}: ρ = {rho}");
+        }
+        // With it: stable and damped over the gyro's unknown rate gain, the servo's time
+        // constant and the loop's delay (6 ms measured, up to 20 ms).
+        let d = design_for(ActuatorModel::default(), w);
+        for (tau, kr, delay) in [
+            (0.05, 60.0, 0.006),
+            (0.05, 0.0, 0.006),
+            (0.05, 120.0, 0.006),
+            (0.03, 60.0, 0.006),
+            (0.08, 60.0, 0.006),
+            (0.05, 60.0, 0.02),
+        ] {
+            let (rho, zeta) = radius_and_damping(&closed_loop_on_actuators(&d, tau, kr, delay));
+            println!("actuator design, τ {tau} s, K_r {kr}, delay {delay} s: ρ = {rho:.5}, ζ_min = {zeta:.3}");
+            assert!(
+                rho < 0.999 && zeta > 0.05,
+                "τ {tau} K_r {kr}: ρ {rho} ζ {zeta}"
+            );
+        }
+    }
+}
+
+#[test]
+fn actuator_states_follow_the_commands_exactly() {
+    // With the output held, the carried servo and gyro states are the exact solutions of the
+    // first-order lags: compare a 1 s hold in one call with 750 calls of 1/750 s.
+    let mut c = controller(Weights::default());
+    c.set_on_ground(true); // constant idle command, far from the trim
+    let x = c.trim().state;
+    let mut d = c.clone();
+    for _ in 0..75 {
+        c.command(&x, true, DESIGN_TS_S);
+        d.command(&x, true, DESIGN_TS_S);
+    }
+    // The rate limiter has reached the idle widths (except the throttle, slower) by now.
+    c.command(&x, true, 1.0);
+    for _ in 0..750 {
+        d.command(&x, true, 1.0 / 750.0);
+    }
+    let (a, b) = (c.actuator_us(), d.actuator_us());
+    for k in 0..5 {
+        assert!(
+            (a[k] - b[k]).abs() < 1e-9 * (1.0 + a[k].abs()),
+            "{k}: {a:?} vs {b:?}"
+        );
+    }
+    // After many time constants the states sit at the command.
+    let neutral = Parameters::paper_airframe().pwm_neutral_us;
+    let idle = Limits::default().ground_pwm_us;
+    for _ in 0..10 {
+        c.command(&x, true, 1.0);
+    }
+    let a = c.actuator_us();
+    for (i, ch) in [LAT, LON, COL, PED].iter().enumerate() {
+        assert!((a[i] - (idle[*ch] - neutral[*ch])).abs() < 1e-6);
+    }
+    assert!((a[4] - (idle[PED] - neutral[PED])).abs() < 1e-6);
+    // A hand-over seeds them at the captured widths.
+    c.seed_output([1400.0, 1600.0, 1500.0, 1550.0, 1800.0]);
+    let a = c.actuator_us();
+    assert!(
+        (a[0] + 100.0).abs() < 1e-12 && (a[3] - 50.0).abs() < 1e-12 && (a[4] - 50.0).abs() < 1e-12
+    );
 }
 
 // ---------------------------------------------------------------- sanity gate

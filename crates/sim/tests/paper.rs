@@ -1,24 +1,36 @@
 //! The paper's robustness experiments (§5.3.1), shortened for CI: each sensor failure flown with both
 //! process models on the same seed. Asserted: the paper's own figures where we reach them, and the
 //! claim itself — the model-aided filter does not diverge when a sensor fails, and stays well ahead of
-//! the strapdown baseline. (Measured figures for the full durations: docs/simulation.md.)
+//! the strapdown baseline. Beside them, the autonomous hover of §6 (Fig. 15): the paper's cylinder.
+//! (Measured figures for the full durations: docs/simulation.md, docs/control.md.)
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use heli_ekf::process::ProcessModel;
 use heli_sim::flight::{fly, FlightOptions};
 use heli_sim::scenario::Scenario;
 
 fn run(scenario: Scenario, model: ProcessModel, duration_s: f64) -> heli_report::Metrics {
+    run_seed(scenario, model, duration_s, 1).0
+}
+
+/// Flies `scenario` with `seed`; the metrics (hover measured after the first 10 s) and the output
+/// directory.
+fn run_seed(
+    scenario: Scenario,
+    model: ProcessModel,
+    duration_s: f64,
+    seed: u64,
+) -> (heli_report::Metrics, PathBuf) {
     let dir: PathBuf = std::env::temp_dir().join(format!(
-        "heli-sim-paper-{}-{}-{model:?}",
+        "heli-sim-paper-{}-{}-{model:?}-{seed}",
         std::process::id(),
         scenario.name()
     ));
     let opts = FlightOptions {
         scenario,
         duration_s,
-        seed: 1,
+        seed,
         baud: 230_400,
         model,
         out_dir: dir.clone(),
@@ -28,7 +40,73 @@ fn run(scenario: Scenario, model: ProcessModel, duration_s: f64) -> heli_report:
     };
     let result = fly(&opts, |_| {}).expect("flight");
     assert_eq!(result.crc_errors, 0);
-    heli_report::metrics(&dir, 10.0, result.hover_point).expect("metrics")
+    let m = heli_report::metrics(&dir, HOVER_SETTLE_S, result.hover_point).expect("metrics");
+    (m, dir)
+}
+
+/// The hover is measured after the take-off: from 10 s on.
+const HOVER_SETTLE_S: f64 = 10.0;
+
+/// What the navigation solution says about the hover, from `estimate.csv` after the first
+/// [`HOVER_SETTLE_S`]: the largest horizontal and vertical distance of the estimated position from
+/// the set point, the number of cycles without an autonomous command, and the true yaw's largest
+/// excursion from the commanded heading (north), from `truth.csv`.
+struct NavHover {
+    max_h_m: f64,
+    max_v_m: f64,
+    not_autonomous: usize,
+    max_true_yaw_deg: f64,
+}
+
+fn csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).expect("csv");
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .expect("header")
+        .split(',')
+        .map(str::to_owned)
+        .collect();
+    let rows = lines
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect();
+    (header, rows)
+}
+
+fn nav_hover(dir: &Path, set_point: [f64; 3]) -> NavHover {
+    let (eh, est) = csv(&dir.join(heli_report::ESTIMATE_CSV));
+    let (th, truth) = csv(&dir.join(heli_report::TRUTH_CSV));
+    assert_eq!(est.len(), truth.len(), "one truth row per estimate row");
+    let col = |h: &[String], name: &str| h.iter().position(|c| c == name).expect(name);
+    let num = |r: &[String], i: usize| r[i].parse::<f64>().expect("number");
+    let (t, x, y, z, mode) = (
+        col(&eh, "t_s"),
+        col(&eh, "x_m"),
+        col(&eh, "y_m"),
+        col(&eh, "z_m"),
+        col(&eh, "cmd_mode"),
+    );
+    let yaw = col(&th, "yaw_deg");
+    let t0 = num(&est[0], t);
+    let mut out = NavHover {
+        max_h_m: 0.0,
+        max_v_m: 0.0,
+        not_autonomous: 0,
+        max_true_yaw_deg: 0.0,
+    };
+    for (e, tr) in est.iter().zip(&truth) {
+        if num(e, t) - t0 < HOVER_SETTLE_S {
+            continue;
+        }
+        let h = (num(e, x) - set_point[0]).hypot(num(e, y) - set_point[1]);
+        out.max_h_m = out.max_h_m.max(h);
+        out.max_v_m = out.max_v_m.max((num(e, z) - set_point[2]).abs());
+        out.not_autonomous += usize::from(e[mode] != "autonomous");
+        out.max_true_yaw_deg = out
+            .max_true_yaw_deg
+            .max(heli_report::wrap_deg(num(tr, yaw)).abs());
+    }
+    out
 }
 
 #[test]
@@ -80,4 +158,59 @@ fn with_the_gyro_lost_the_model_carries_the_attitude() {
         h.pitch_rms_deg,
         k.pitch_rms_deg
     );
+}
+
+/// The paper's hover (§6, Fig. 15: 5 min in 20 km/h of wind, "the position error remains within a
+/// three dimensional cylinder which is 1 m high and had a 3 m radius"), shortened: 40 s with the
+/// hover measured from 10 s, seeds 1-3, the model-aided filter. The paper's position error is what
+/// its navigation solution said (it had no other reference), and so is ours here: the estimate
+/// against the set point. The true position adds the navigation error, which the sensors set
+/// (GPS 2.5 m CEP with a 30 s correlation time; the barometer's zero and its drift); it is printed,
+/// not asserted (docs/control.md, "Hover in the closed loop").
+#[test]
+fn the_autonomous_hover_stays_in_the_papers_cylinder() {
+    for seed in [1, 2, 3] {
+        let (m, dir) = run_seed(Scenario::Hover, ProcessModel::Helicopter, 40.0, seed);
+        let set_point = Scenario::Hover
+            .setup(seed)
+            .hover_point
+            .expect("hover point");
+        let nav = nav_hover(&dir, set_point);
+        let e = m.estimation_error;
+        println!(
+            "seed {seed}: navigation {:.2} m / {:.2} m, truth {:.2?} m / {:.2?} m, true yaw {:.2}°, \
+             {e:?}",
+            nav.max_h_m, nav.max_v_m, m.hover.max_h_dev_m, m.hover.max_v_dev_m, nav.max_true_yaw_deg
+        );
+        // The controller never gave up (the sanity gate's failsafe hands the servos to the pilot).
+        assert_eq!(nav.not_autonomous, 0, "seed {seed}: failsafe requests");
+        // The paper's cylinder: 3 m radius, 1 m high.
+        assert!(
+            nav.max_h_m <= 3.0,
+            "seed {seed}: {} m horizontally",
+            nav.max_h_m
+        );
+        assert!(
+            nav.max_v_m <= 0.5,
+            "seed {seed}: {} m vertically",
+            nav.max_v_m
+        );
+        // The heading holds (the yaw loop's limit cycle reached ±55° before the actuator model).
+        assert!(
+            nav.max_true_yaw_deg <= 5.0,
+            "seed {seed}: yaw {}°",
+            nav.max_true_yaw_deg
+        );
+        // Our goals for the navigation solution in hover: roll/pitch ≤ 1°, yaw ≤ 3°, horizontal
+        // velocity ≤ 0.3 m/s RMS (the paper: 3°, 15°, 0.75 m/s).
+        assert!(
+            e.roll_rms_deg <= 1.0 && e.pitch_rms_deg <= 1.0,
+            "seed {seed}: {e:?}"
+        );
+        assert!(
+            e.yaw_rms_deg <= 3.0 && e.vel_h_rms_mps <= 0.3,
+            "seed {seed}: {e:?}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
