@@ -2,9 +2,15 @@
 """Emulated end-to-end test: the real emulator firmware image under QEMU (netduinoplus2), fed the
 simulator's sensor byte streams over loopback TCP, talking to the real `nav-daemon run` over a pty.
 
-    python3 tests/qemu/run.py            # from the repository root; exit status 0 = every check passed
+    python3 tests/qemu/run.py            # from anywhere; exit status 0 = every asserted check passed
 
-See docs/firmware.md, "The emulated end-to-end test", for what is checked and the measured bounds.
+It builds what it needs (`firmware-mcu/board/build-image.sh`, `cargo build --release --locked -p
+heli-sim -p nav-daemon`), makes the capture with `heli-sim fly`, replays the same capture on the host
+(`heli-sim replay`, as QEMU sees it: no barometer, no pilot PWM, gear switches closed) as the
+reference for the estimate, then runs QEMU, the streamer and the daemon under SCHED_FIFO when the
+host allows it (root or CAP_SYS_NICE; `--no-rt` to compare). Every host-dependent bound is derived
+from quantities measured in the same run and printed with them. See docs/firmware.md, "The emulated
+end-to-end test".
 """
 import argparse
 import binascii
@@ -13,6 +19,7 @@ import csv
 import math
 import os
 import re
+import shutil
 import signal
 import socket
 import struct
@@ -26,20 +33,37 @@ BOARD = os.path.join(ROOT, "firmware-mcu", "board")
 ELF = os.path.join(BOARD, "images", "firmware-board-emulator.elf")
 FRAME_LEN, CMD_LEN = 116, 17
 PERIOD_S = 1 / 75
+NAVSOL_LEN = 60
 
 # Timeline, seconds of capture time from the start of the stream.
 WINDOW = (6.0, 26.0)          # steady-state checks (after the 4.8 s start-up sequencer)
+EST_WINDOW = (10.0, 26.0)     # estimate vs truth (after the filter settled)
 GPS_GARBAGE_AT = 12.225       # between two NAV-SOL messages (0.1 + 0.25 k)
 LINK_GARBAGE_AT = 16.3
-KILL_AFTER = 26.0             # first daemon flush after this → SIGKILL
+KILL_AFTER = 26.0             # first daemon flush after this, between two frames -> SIGKILL
 RESTART_AFTER_KILL = 2.0
-STREAM_END = 38.5
+STREAM_END = 43.5
 GPS_GARBAGE = bytes([0x00, 0x11, 0x22, 0x33, 0x44, 0x55, 0x66, 0x77, 0x88, 0x99, 0xAA, 0xBB,
                      0xCC, 0xDD, 0xEE, 0xFF, 0x01, 0x02, 0x03, 0x04])          # 20 B, no 0xB5
 LINK_GARBAGE = bytes(range(0x40, 0x40 + 23))                               # 23 B, no 0xC3
+# Character times (10 bits at 8N1) a framer with `set_baud` subtracts from a first byte's interrupt
+# time; QEMU hands bytes over without baud timing (see BOARD_SUBTRACTS_CHAR_TIME).
+CHAR_US = {0: 10e6 / 38400, 1: 10e6 / 9600, 2: 10e6 / 19200}
+# SCHED_FIFO priorities (when the host allows it): the daemon above QEMU (it answers each frame
+# within 3 frame periods), the streamer at QEMU's priority (so its wake-up lateness, the scheduling
+# probe, is what QEMU's threads see), the runner's own threads (kill, link garbage, pty reader) below.
+PRIO = {"daemon": 30, "qemu": 20, "streamer": 20, "runner": 10}
+# Estimate vs the host replay of the same capture: RMS may exceed the replay's by at most this.
+EST_MARGIN = {"roll": 0.3, "pitch": 0.3, "yaw": 0.6, "pos_h": 0.3, "pos_v": 0.3}
+# The board creates its framers with `UartFramer::new(.., gap)`, which leaves the first-byte
+# correction (one character time) at 0; if the board ever calls `set_baud` on them, the offsets in
+# emulation shift by -(char time of the sensor - char time of the IMU): set this to True then.
+BOARD_SUBTRACTS_CHAR_TIME = False
+UART_GAP_MIN_MS = 4.0         # clocks::UART_GAP_MIN_US of the emulator build: a longer delivery stall cuts a message
 
 procs = []          # every process we start (killed by pid at exit)
 results = []        # (name, ok or None for "not asserted", figure)
+WORK = ["/tmp/qemu-e2e"]
 
 
 def log(msg):
@@ -76,6 +100,21 @@ def read_capture(path):
     return out
 
 
+def write_capture(path, records):
+    with open(path, "wb") as f:
+        f.write(b"HELICAP1" + struct.pack("<HHI", 1, 16, 0))
+        for t, s, b in records:
+            f.write(struct.pack("<QBH", t, s, len(b)) + bytes(b))
+
+
+def stream_events(cap):
+    """What the streamer writes: (capture s, socket 0-2, bytes, is_garbage), in time order."""
+    ev = [(t / 1e9, s, b, False) for t, s, b in cap if s in (0, 1, 2) and t / 1e9 < STREAM_END]
+    ev.append((GPS_GARBAGE_AT, 1, GPS_GARBAGE, True))
+    ev.sort(key=lambda e: e[0])
+    return ev
+
+
 def parse_frames(chunks):
     """chunks: [(t, bytes)] in order -> (frames [(t_of_last_byte, frame)], crc_fail, dropped)."""
     buf = bytearray()
@@ -105,6 +144,7 @@ class Frame:
         self.mode = f[4] & 3
         self.imu = f[6:37]
         self.mcu_us = struct.unpack_from("<I", f, 37)[0]
+        self.m = self.mcu_us / 1e6
         self.mag_counts = f[41:47]
         self.mag_off = struct.unpack_from("<i", f, 47)[0]
         self.itow = struct.unpack_from("<I", f, 90)[0]
@@ -119,44 +159,166 @@ def pct(xs, p):
     return s[min(len(s) - 1, int(round(p / 100 * (len(s) - 1))))]
 
 
+def dist(xs, unit="ms", fmt=".2f"):
+    if not xs:
+        return "none"
+    return (f"p50 {pct(xs,50):{fmt}} / p99 {pct(xs,99):{fmt}} / p99.9 {pct(xs,99.9):{fmt}} / "
+            f"max {max(xs):{fmt}} {unit} (n={len(xs)})")
+
+
+def quiet(cmd):
+    """Runs cmd; its output is shown only if it fails."""
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        print(r.stdout[-3000:], r.stderr[-3000:], sep="\n")
+        raise SystemExit(f"{' '.join(cmd)}: exit status {r.returncode}")
+
+
+# ---- scheduling ------------------------------------------------------------------------------
+def fifo(prio):
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+
+
+def normal():
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def rt_available():
+    try:
+        fifo(1)
+        normal()
+        return True
+    except (PermissionError, OSError):
+        return False
+
+
+# ---- the streamer (a child process: one thread, no GIL contention, its own priority) ------------
+def streamer_main(args):
+    """Connects to QEMU's three sensor ports, prints T0, writes every event at T0 + s, then writes
+    `source scheduled written` per event (monotonic clock, shared with the runner) to args.log."""
+    if args.prio:
+        try:
+            fifo(args.prio)
+        except OSError as e:
+            print(f"streamer: SCHED_FIFO refused ({e})", file=sys.stderr, flush=True)
+    cap = read_capture(args.capture)
+    events = stream_events(cap)
+    socks = []
+    for p in [int(x) for x in args.stream.split(",")]:
+        for _ in range(200):
+            try:
+                s = socket.create_connection(("127.0.0.1", p))
+                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                socks.append(s)
+                break
+            except OSError:
+                time.sleep(0.05)
+        else:
+            raise SystemExit(f"streamer: cannot connect to QEMU's port {p}")
+    time.sleep(0.3)
+    t0 = time.monotonic() + 0.05
+    print(f"T0 {t0!r}", flush=True)
+    out = []
+    mono, sleep = time.monotonic, time.sleep
+    for ts, s, b, _ in events:
+        target = t0 + ts
+        d = target - mono()
+        if d > 0:
+            sleep(d)
+        w = mono()
+        socks[s].sendall(b)
+        out.append((target, w))
+    with open(args.log, "w") as f:
+        for (target, w), (_, s, _, g) in zip(out, events):
+            f.write(f"{s + 100 * g} {target!r} {w!r}\n")
+    time.sleep(0.2)
+    for s in socks:
+        s.close()
+
+
+# ---- main ------------------------------------------------------------------------------------
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--work", default="/tmp/qemu-e2e", help="scratch directory")
-    ap.add_argument("--no-build", action="store_true")
+    ap.add_argument("--work", default="/tmp/qemu-e2e", help="scratch directory (emptied first)")
+    ap.add_argument("--no-build", action="store_true", help="use the images and binaries as built")
+    ap.add_argument("--no-rt", action="store_true", help="do not use SCHED_FIFO even if allowed")
+    ap.add_argument("--icount", default=None,
+                    help="QEMU -icount option, for evaluation only (e.g. shift=6,align=on,sleep=on: "
+                         "worse timestamps, see docs/firmware.md)")
+    ap.add_argument("--stream", help=argparse.SUPPRESS)
+    ap.add_argument("--capture", help=argparse.SUPPRESS)
+    ap.add_argument("--log", help=argparse.SUPPRESS)
+    ap.add_argument("--prio", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    W = args.work
+    if args.stream:
+        streamer_main(args)
+        return 0
+    W = WORK[0] = args.work
     os.makedirs(W, exist_ok=True)
     for f in os.listdir(W):
         p = os.path.join(W, f)
         if os.path.isfile(p):
             os.unlink(p)
+        elif os.path.isdir(p):
+            shutil.rmtree(p)
 
-    # ---- build -------------------------------------------------------------------------------
+    # ---- build ---------------------------------------------------------------------------------
     if not args.no_build:
-        log("building the emulator image, heli-sim and nav-daemon")
-        subprocess.run(["./build-image.sh"], cwd=BOARD, check=True, stdout=subprocess.DEVNULL)
-        subprocess.run(["cargo", "build", "--release", "-q", "-p", "heli-sim", "-p", "nav-daemon"],
-                       cwd=ROOT, check=True)
+        log("building the emulator image (build-image.sh), heli-sim and nav-daemon (cargo --locked)")
+        subprocess.run(["bash", "build-image.sh"], cwd=BOARD, check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(["cargo", "build", "--release", "--locked", "-q", "-p", "heli-sim",
+                        "-p", "nav-daemon"], cwd=ROOT, check=True)
+        if not shutil.which("defmt-print"):
+            log("installing defmt-print (cargo install --locked)")
+            subprocess.run(["cargo", "install", "defmt-print", "--locked", "--version", "1.2.0"], check=True)
+    for tool in ("qemu-system-arm", "defmt-print"):
+        if not shutil.which(tool):
+            raise SystemExit(f"{tool} not found (apt-get install qemu-system-arm; "
+                             f"cargo install defmt-print --locked --version 1.2.0)")
     sim = os.path.join(ROOT, "target", "release", "heli-sim")
     daemon = os.path.join(ROOT, "target", "release", "nav-daemon")
     simdir = os.path.join(W, "sim")
-    subprocess.run([sim, "fly", "--scenario", "hover", "--duration", "40", "--out", simdir],
-                   check=True, stdout=subprocess.DEVNULL)
-    cap = read_capture(os.path.join(simdir, "pins.cap"))
-    stream = [(t, s, b) for t, s, b in cap if s in (0, 1, 2) and t / 1e9 < STREAM_END]
+    quiet([sim, "fly", "--scenario", "hover", "--duration", "44", "--out", simdir])
+    cap_path = os.path.join(simdir, "pins.cap")
+    cap = read_capture(cap_path)
+    events = stream_events(cap)
     imu_t = {b: t for t, s, b in cap if s == 0}
-    log(f"capture: {len(stream)} UART records (IMU {sum(1 for x in stream if x[1]==0)}, "
-        f"GPS {sum(1 for x in stream if x[1]==1)}, mag {sum(1 for x in stream if x[1]==2)})")
+    log(f"capture: {len(events)} UART records (IMU {sum(1 for e in events if e[1]==0)}, "
+        f"GPS {sum(1 for e in events if e[1]==1 and not e[3])}, mag {sum(1 for e in events if e[1]==2)})")
 
-    # ---- QEMU --------------------------------------------------------------------------------
+    # The host replay of the same capture as QEMU sees it: the same UART records (and the same GPS
+    # garbage), no barometer (QEMU has no SPI2 device: all-zero words, absent), no pilot PWM (no input
+    # capture), gear switches closed (QEMU's GPIO reads 0 = closed).
+    qcap = [(0, 5, b"\x0f")] + [(int(round(ts * 1e9)), s, b) for ts, s, b, _ in events]
+    qcap_path = os.path.join(W, "pins-qemu-view.cap")
+    write_capture(qcap_path, qcap)
+    repdir = os.path.join(W, "replay")
+    quiet([sim, "replay", qcap_path, "--out", repdir])
+
+    # ---- scheduling ----------------------------------------------------------------------------
+    load0 = open("/proc/loadavg").read().split()[0]
+    rt = not args.no_rt and rt_available()
+    log("scheduling: " + (f"SCHED_FIFO (streamer {PRIO['streamer']}, daemon {PRIO['daemon']}, QEMU "
+                          f"{PRIO['qemu']}, runner {PRIO['runner']})" if rt else
+                          "normal (SCHED_FIFO not permitted or --no-rt): bounds still derived from the "
+                          "measured jitter, expect more losses on a loaded host"))
+    if rt:
+        fifo(PRIO["runner"])  # threads and children inherit it; children raise their own
+
+    # ---- QEMU ----------------------------------------------------------------------------------
     ports = [free_port() for _ in range(3)]
     qraw = os.path.join(W, "qemu.raw")
     qerr = open(os.path.join(W, "qemu.err"), "wb")
     cmd = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none",
            "-semihosting-config", "enable=on,target=native", "-kernel", ELF, "-serial", "pty"]
+    if args.icount:
+        cmd += ["-icount", args.icount]
     for p in ports:
         cmd += ["-serial", f"tcp:127.0.0.1:{p},server=on,wait=on"]
-    qemu = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=qerr)
+    # no thread of ours runs yet, so preexec_fn is safe here; all QEMU threads inherit the policy
+    qemu = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=qerr,
+                            preexec_fn=(lambda: fifo(PRIO["qemu"])) if rt else None)
+    t_qemu = time.monotonic()
     procs.append(qemu)
     line = b""
     while not line.endswith(b"\n"):
@@ -181,13 +343,15 @@ def main():
 
     threading.Thread(target=pump, daemon=True).start()
 
-    # ---- daemon A ----------------------------------------------------------------------------
+    # ---- daemon A ------------------------------------------------------------------------------
     def start_daemon(tag, duration):
         rec, est = os.path.join(W, f"rec-{tag}.cap"), os.path.join(W, f"est-{tag}.csv")
         err = open(os.path.join(W, f"daemon-{tag}.err"), "w")
-        p = subprocess.Popen([daemon, "run", "--port", pty, "--baud", "230400", "--record", rec,
-                              "--estimate", est, "--duration-s", str(duration)],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        c = [daemon, "run", "--port", pty, "--baud", "230400", "--record", rec, "--estimate", est,
+             "--duration-s", f"{duration:.3f}"]
+        if rt:
+            c += ["--realtime", str(PRIO["daemon"]), "--mlock"]
+        p = subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         procs.append(p)
         lines = []
 
@@ -203,77 +367,123 @@ def main():
     dA, recA, estA, linesA = start_daemon("A", 120)
     log(f"daemon A pid {dA.pid}")
     time.sleep(0.3)
+    names = {os.SCHED_OTHER: "other", os.SCHED_FIFO: "fifo"}
 
-    # ---- sensor sockets (QEMU waits for each, in order, before the guest runs) ---------------
-    socks = []
-    for p in ports:
-        for _ in range(100):
-            try:
-                s = socket.create_connection(("127.0.0.1", p))
-                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                socks.append(s)
-                break
-            except OSError:
-                time.sleep(0.05)
-        else:
-            raise SystemExit(f"cannot connect to QEMU's port {p}")
-    time.sleep(0.3)
+    def policy(pid):
+        try:
+            return f"{names.get(os.sched_getscheduler(pid), '?')}/{os.sched_getparam(pid).sched_priority}"
+        except OSError:
+            return "?"
 
-    # ---- streamer ----------------------------------------------------------------------------
-    writes = {0: [], 1: [], 2: []}   # per source: (scheduled, written, bytes)
-    gps_garbage_w = [None]
-    t0 = time.monotonic() + 0.05
-    events = [(t / 1e9, s, b) for t, s, b in stream] + [(GPS_GARBAGE_AT, 101, GPS_GARBAGE)]
-    events.sort(key=lambda e: e[0])
+    sched = (f"daemon {policy(dA.pid)}, QEMU threads "
+             + ",".join(policy(int(t)) for t in sorted(os.listdir(f"/proc/{qemu.pid}/task"))))
 
-    def streamer():
-        for ts, s, b in events:
-            target = t0 + ts
-            d = target - time.monotonic()
-            if d > 0:
-                time.sleep(d)
-            w = time.monotonic()
-            if s == 101:
-                socks[1].sendall(b)
-                gps_garbage_w[0] = w
-            else:
-                socks[s].sendall(b)
-                writes[s].append((target, w, b))
-
-    st = threading.Thread(target=streamer, daemon=True)
-    st.start()
-    log("streaming")
+    # ---- streamer ------------------------------------------------------------------------------
+    slog = os.path.join(W, "streamer.log")
+    st = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--stream",
+                           ",".join(map(str, ports)), "--capture", cap_path, "--log", slog,
+                           "--prio", str(PRIO["streamer"] if rt else 0)],
+                          stdout=subprocess.PIPE, text=True)
+    procs.append(st)
+    t0_line = st.stdout.readline()
+    if not t0_line.startswith("T0 "):
+        raise SystemExit(f"streamer did not start: {t0_line!r}")
+    t0 = float(t0_line.split()[1])
+    log(f"streaming (streamer pid {st.pid})")
+    imu_idx = [k for k, e in enumerate(events) if e[1] == 0]
+    imu_sched = [t0 + events[k][0] for k in imu_idx]
 
     def at(ts):
         d = t0 + ts - time.monotonic()
         if d > 0:
             time.sleep(d)
 
-    # ---- garbage on the link -----------------------------------------------------------------
+    # ---- garbage on the link -------------------------------------------------------------------
     at(LINK_GARBAGE_AT)
     fd = os.open(pty, os.O_WRONLY | os.O_NOCTTY | os.O_NONBLOCK)
     link_garbage_w = time.monotonic()
     os.write(fd, LINK_GARBAGE)
     os.close(fd)
-    log(f"{len(LINK_GARBAGE)} garbage bytes written on the link, {len(GPS_GARBAGE)} on the GPS port")
+    log(f"{len(LINK_GARBAGE)} garbage bytes written on the link")
 
-    # ---- kill daemon A right after its recording was flushed ---------------------------------
+    # ---- kill daemon A right after its recording was flushed, half-way between two frames, while
+    # it commands autonomous mode (its autopilot may ask for failsafe itself) -----------------------
+    class Tail:
+        """Follows daemon A's recording as it is flushed: the modes of its last commands and the IMU
+        message in the last frame it recorded."""
+
+        def __init__(self, path):
+            self.path, self.pos, self.link, self.modes = path, 16, bytearray(), []
+
+        def update(self):
+            with open(self.path, "rb") as f:
+                f.seek(self.pos)
+                d = f.read()
+            i = 0
+            while i + 11 <= len(d):
+                _, src, n = struct.unpack_from("<QBH", d, i)
+                if i + 11 + n > len(d):
+                    break
+                if src == 16:
+                    self.link += d[i + 11 : i + 11 + n]
+                    del self.link[:-400]
+                elif src == 17 and n == CMD_LEN:
+                    self.modes.append(d[i + 11 + 4])
+                i += 11 + n
+            self.pos += i
+
+        def last_imu(self):
+            k = len(self.link)
+            while True:
+                k = self.link.rfind(b"\xa5\x5a\x01", 0, k)
+                if k < 0:
+                    return None
+                f = bytes(self.link[k : k + FRAME_LEN])
+                if len(f) == FRAME_LEN and struct.unpack_from("<H", f, 114)[0] == crc(f[:114]):
+                    return f[6:37]
+
+    tail = Tail(recA)
+    at(KILL_AFTER - 1.0)
+    tail.update()
     at(KILL_AFTER)
-    n0 = len(linesA)
-    while True:  # the daemon flushes right after its health line; BufWriter also writes when full
-        size0 = os.path.getsize(recA)
-        if len(linesA) > n0 and "frames/s" in linesA[-1][1]:
+    # The best moment: the flushed recording ends with the answer to the latest frame (then it holds
+    # the very last command) and that command is autonomous. After 7 flushes without one, settle for
+    # an autonomous last command (the failsafe check then bounds the unrecorded tail by the kill time).
+    why = "no flush seen"
+    for attempt in range(10):
+        n0, deadline = len(linesA), time.monotonic() + 3.0
+        while not any("frames/s" in ln for _, ln in linesA[n0:]):  # the flush follows this line
+            if time.monotonic() > deadline or dA.poll() is not None:
+                raise SystemExit("daemon A printed no health line for 3 s (or exited)")
+            time.sleep(0.0002)
+        time.sleep(0.001)   # the daemon (higher priority) flushes microseconds after the line
+        flushed = time.monotonic()
+        tail.update()
+        i = bisect.bisect_right(imu_sched, flushed) - 1
+        prev_w, next_w = imu_sched[i], imu_sched[min(i + 1, len(imu_sched) - 1)]
+        kill_at = max(flushed, prev_w + 0.006)
+        modes = tail.modes[-3:]
+        if len(modes) < 3 or any(m != 1 for m in modes):
+            why = f"last commands {modes} not all autonomous"
+        elif kill_at >= next_w - 0.003:
+            why = "flush too close to the next frame"
+        elif attempt < 7 and tail.last_imu() != events[imu_idx[i]][2]:
+            why = "the recording does not end with the latest frame (partial read or delayed frame)"
+        else:
+            why = ""
             break
-        time.sleep(0.0005)
-    deadline = time.monotonic() + 0.2
-    while os.path.getsize(recA) == size0 and time.monotonic() < deadline:
-        time.sleep(0.0005)
-    flushed = time.monotonic()
+        log(f"kill timing: flush {attempt + 1} skipped: {why}")
+    if why:
+        log(f"kill timing: no suitable flush in {attempt + 1}; killing now")
+        kill_at = time.monotonic()
     rfd = os.open(pty, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)   # keeps the pty connected
+    while time.monotonic() < kill_at:
+        pass
     t_kill = time.monotonic()
     os.kill(dA.pid, signal.SIGKILL)
     dA.wait()
-    log(f"daemon A killed (pid {dA.pid}) {1e3*(t_kill-flushed):.2f} ms after its flush")
+    log(f"daemon A killed (pid {dA.pid}) {1e3*(t_kill-flushed):.2f} ms after its flush, "
+        f"{1e3*(t_kill-prev_w):.2f} ms after the last IMU write (flush {attempt + 1})")
     down = []
     while time.monotonic() < t_kill + RESTART_AFTER_KILL:
         try:
@@ -281,25 +491,53 @@ def main():
             if d:
                 down.append((time.monotonic(), d))
         except BlockingIOError:
-            time.sleep(0.002)
+            time.sleep(0.001)
     dB, recB, estB, linesB = start_daemon("B", STREAM_END - (time.monotonic() - t0) - 0.5)
     t_restart = time.monotonic()
     log(f"daemon B pid {dB.pid}")
     time.sleep(0.5)
     os.close(rfd)
-    st.join()
+    st.wait(timeout=60)
     dB.wait(timeout=30)
     time.sleep(1.2)
     # let QEMU log one more health line, then stop it
+    with open(f"/proc/{qemu.pid}/stat") as f:
+        st_f = f.read().rsplit(")", 1)[1].split()
+    qemu_cpu = (int(st_f[11]) + int(st_f[12])) / os.sysconf("SC_CLK_TCK")
+    qemu_threads = []
+    for tid in sorted(os.listdir(f"/proc/{qemu.pid}/task")):
+        with open(f"/proc/{qemu.pid}/task/{tid}/stat") as f:
+            x = f.read().rsplit(")", 1)[1].split()
+        qemu_threads.append(f"{(int(x[11]) + int(x[12])) / os.sysconf('SC_CLK_TCK'):.1f}")
+    qemu_wall = time.monotonic() - t_qemu
     qemu.send_signal(signal.SIGTERM)
     qemu.wait(timeout=10)
     time.sleep(0.2)
+    if rt:
+        normal()
     log("QEMU stopped; analysing")
+    return analyse(locals())
 
-    # ---- analysis ----------------------------------------------------------------------------
-    dlog = subprocess.run(["defmt-print", "-e", ELF], stdin=open(qraw, "rb"),
+
+def analyse(v):
+    W, simdir, repdir, events, imu_t = v["W"], v["simdir"], v["repdir"], v["events"], v["imu_t"]
+    t0, t_kill, t_restart, link_garbage_w = v["t0"], v["t_kill"], v["t_restart"], v["link_garbage_w"]
+    recA, recB, estA, linesA, linesB, down = v["recA"], v["recB"], v["estA"], v["linesA"], v["linesB"], v["down"]
+    rt = v["rt"]
+    dlog = subprocess.run(["defmt-print", "-e", ELF], stdin=open(v["qraw"], "rb"),
                           capture_output=True, text=True).stdout
     open(os.path.join(W, "defmt.log"), "w").write(dlog)
+
+    # streamer log -> writes[s] = [(scheduled, written, bytes)], same order as events
+    writes = {0: [], 1: [], 2: []}
+    gps_garbage_w = None
+    with open(v["slog"]) as f:
+        for ln, (ts, s, b, g) in zip(f, events):
+            code, target, w = ln.split()
+            if g:
+                gps_garbage_w = float(w)
+            else:
+                writes[s].append((float(target), float(w), b))
 
     def rec_frames(path):
         r = read_capture(path)
@@ -312,56 +550,82 @@ def main():
     fdown, cfd, _ = parse_frames(down)
     fdown = [Frame(t, f) for t, f in fdown]
 
-    # host write time of each IMU message, and mapping of clocks by the fastest delivery
+    rt_err = [ln for _, ln in linesA if "--realtime" in ln or "--mlock" in ln]
+    check("host", None, f"scheduling {v['sched']}{' (' + '; '.join(rt_err) + ')' if rt_err else ''}; "
+          f"{os.cpu_count()} CPUs, load average {v['load0']} at the start, "
+          f"{open('/proc/loadavg').read().split()[0]} at the end; QEMU used {v['qemu_cpu']:.1f} s of CPU "
+          f"in {v['qemu_wall']:.1f} s (threads: {' + '.join(v['qemu_threads'])} s)")
+
+    # ---- host scheduling: the streamer's lateness (an RT thread at QEMU's priority waking at a
+    # deadline: the probe of the host's scheduling jitter) -----------------------------------------
     imu_w = {b: w for _, w, b in writes[0]}
     late = [1e3 * (w - s) for s, w, _ in writes[0] + writes[1] + writes[2]]
-    check("write pacing vs capture t_ns", None,
-          f"late p50 {pct(late,50):.3f} / p99 {pct(late,99):.3f} / max {max(late):.3f} ms "
-          f"({len(late)} writes)")
+    L9975 = pct(late, 99.75)
+    p_stall = sum(1 for x in late if x > UART_GAP_MIN_MS) / len(late)
+    check("host scheduling probe: streamer wake-up lateness (write - t0 - t_ns)", None,
+          dist(late, fmt=".3f") + f", p99.75 {L9975:.3f} ms, P(> {UART_GAP_MIN_MS} ms) = {100*p_stall:.3f} % "
+          + (f"(SCHED_FIFO {PRIO['streamer']}, QEMU's priority)" if rt else "(normal priority)"))
 
-    def rec_offset(frames):  # daemon clock - runner clock (+ fastest latency)
-        return min(f.t - imu_w[f.imu] for f in frames if f.imu in imu_w)
+    # clocks: MCU us clock - runner clock (+ the fastest IMU delivery); daemon clock - MCU clock
+    offM = min(f.m - imu_w[f.imu] for f in fa + fb + fdown if f.imu in imu_w)
+    cA = min(f.t - f.m for f in fa)          # + the fastest MCU -> daemon transit
+    fwd = [1e3 * (f.t - f.m - cA) for f in fa]
+    check("link MCU -> daemon transit (frame's IMU time -> daemon read, minus the fastest)", None, dist(fwd))
+    if fdown:
+        tdown = [1e3 * (f.t - (f.m - offM)) for f in fdown]
+        check("link MCU -> runner transit after the kill (absolute, pty)", None, dist(tdown))
 
-    def mcu_offset(frames):  # MCU µs clock - runner clock (+ fastest delivery)
-        return min(f.mcu_us / 1e6 - imu_w[f.imu] for f in frames if f.imu in imu_w)
-
-    offA = rec_offset(fa)
-    offM = mcu_offset(fa + fb + fdown)
-    # the steady window, on the runner clock via the IMU write times
+    # ---- frames --------------------------------------------------------------------------------
     win = [f for f in fa if f.imu in imu_w and WINDOW[0] <= imu_w[f.imu] - t0 < WINDOW[1]]
-    span = (win[-1].mcu_us - win[0].mcu_us) / 1e6 if len(win) > 1 else 0
+    span = win[-1].m - win[0].m if len(win) > 1 else 0
     rate = (len(win) - 1) / span if span else 0
-    n_imu = sum(1 for s, w, _ in writes[0] if WINDOW[0] <= s - t0 < WINDOW[1])
-    deliv = [1e3 * (f.mcu_us / 1e6 - imu_w[f.imu] - offM) for f in win]
-    jit = pct(deliv, 99)
-    check("frame rate over the window", 67.0 <= rate <= 76.0,
-          f"{len(win)} frames in {span:.2f} s (MCU clock) = {rate:.2f} Hz for {n_imu} IMU messages "
-          f"written ({100*(n_imu-len(win))/max(1,n_imu):.1f} % lost to QEMU delivery gaps); "
-          f"asserted 67..76 Hz")
-    check("IMU delivery jitter (write -> MCU first-byte time, minus fastest)", None,
-          f"p50 {pct(deliv,50):.2f} / p99 {jit:.2f} / max {max(deliv):.2f} ms")
-    lat = sorted(1e3 * (f.t - offA - imu_w[f.imu]) for f in win)
-    check("latency IMU write -> daemon read (minus fastest)", None,
-          f"p50 {pct(lat,50):.2f} / p99 {pct(lat,99):.2f} / max {lat[-1]:.2f} ms")
+    wr = [w for s, w, _ in writes[0] if WINDOW[0] <= s - t0 < WINDOW[1]]
+    n_imu = len(wr)
+    in_rate = (n_imu - 1) / (wr[-1] - wr[0])
+    lost = n_imu - len(win)
+    # every lost IMU message must be one the MCU counted (truncated by a QEMU delivery stall, or a
+    # checksum error); the window is bracketed by the 1 Hz defmt counters
+    bl = [(float(t), int(tr)) for t, tr in
+          re.findall(r"^(\d+\.\d+) INFO\s+bytes imu=\d+ \(msgs \d+ dropped \d+ truncated (\d+)\)", dlog, re.M)]
+    hl_ck = [(float(t), int(c) + int(ms)) for t, c, ms in
+             re.findall(r"^(\d+\.\d+) INFO\s+health \d+: .*? imu cksum=(\d+) missed=(\d+)", dlog, re.M)]
+    wm0, wm1 = win[0].m, win[-1].m
+    b0 = [x for x in bl if x[0] < wm0 - 0.02]
+    b1 = [x for x in bl if x[0] > wm1 + 0.02]
+    c0 = [x for x in hl_ck if x[0] < wm0 - 0.02]
+    c1 = [x for x in hl_ck if x[0] > wm1 + 0.02]
+    counted = (b1[0][1] - b0[-1][1]) + (c1[0][1] - c0[-1][1]) if b0 and b1 and c0 and c1 else None
+    # loss budget: a message is cut when one of its 30 inter-byte deliveries stalls > 4 ms; the probe
+    # gives the probability of such a stall for a thread at QEMU's priority (union bound, + 3)
+    budget = 3 + 30 * n_imu * p_stall
+    expect = in_rate * len(win) / n_imu
+    ok = abs(rate - expect) < 0.3 and counted is not None and lost <= counted and lost <= budget
+    check("frame rate over the window", ok,
+          f"{len(win)} frames in {span:.3f} s (MCU clock) = {rate:.3f} Hz for {n_imu} IMU messages written "
+          f"at {in_rate:.3f} Hz (host clock): {lost} lost, {counted} counted by the MCU (truncated + checksum "
+          f"errors + missed, defmt {b0[-1][0] if b0 else '?'}..{b1[0][0] if b1 else '?'} s); asserted: rate = input rate "
+          f"x delivered fraction ({expect:.3f} Hz) within 0.3 Hz, lost <= counted, lost <= 3 + 30 x "
+          f"{n_imu} x P(stall) = {budget:.1f}")
+    deliv = [1e3 * (f.m - imu_w[f.imu] - offM) for f in win]
+    check("IMU delivery (write -> MCU first-byte time, minus the fastest)", None, dist(deliv))
     crc_d = []
     for lines in (linesA, linesB):
         h = [re.search(r"CRC errors (\d+)", ln) for _, ln in lines]
         h = [int(x.group(1)) for x in h if x]
         crc_d.append(max(h) if h else -1)
-    check("CRC errors", cfa == 0 and cfb == 0 and crc_d[0] == 0 and crc_d[1] == 0,
-          f"recordings: {cfa} (A) {cfb} (B) CRC-failed candidates; daemon's own count A {crc_d[0]} "
-          f"B {crc_d[1]}; {len(fa)}+{len(fb)} frames, dropped bytes {dra} / {drb} (partial frame at open)")
+    check("CRC errors", cfa == 0 and cfb == 0 and cfd == 0 and crc_d[0] == 0 and crc_d[1] == 0,
+          f"recordings: {cfa} (A) {cfb} (B) {cfd} (runner, daemon down) CRC-failed candidates; daemon's own "
+          f"count A {crc_d[0]} B {crc_d[1]}; {len(fa)}+{len(fdown)}+{len(fb)} frames")
 
     def gaps(frames):
         return sum(1 for a, b in zip(frames, frames[1:]) if (b.seq - a.seq) & 0xFF != 1)
 
-    check("sequence counter without gaps", gaps(fa) == 0 and gaps(fb) == 0,
-          f"non-+1 steps: A {gaps(fa)} over {len(fa)} frames, B {gaps(fb)} over {len(fb)}")
-    ns_win = [f for f in win if f.mcu_us]
-    check("frames answered (commands sent per frame, daemon A)", None,
-          f"{len(cmda)} commands for {len(fa)} frames")
+    check("sequence counter without gaps", gaps(fa) == 0 and gaps(fb) == 0 and gaps(fdown) == 0,
+          f"non-+1 steps: A {gaps(fa)} over {len(fa)} frames, runner while no daemon {gaps(fdown)} over "
+          f"{len(fdown)}, B {gaps(fb)} over {len(fb)}")
 
-    # relative timestamps: magnetometer and GPS offsets vs own write times
+    # ---- relative timestamps -------------------------------------------------------------------
+    corr = {s: (CHAR_US[s] - CHAR_US[0]) / 1e3 if BOARD_SUBTRACTS_CHAR_TIME else 0.0 for s in (1, 2)}
     mag_by = {}
     for s, w, b in writes[2]:
         mag_by.setdefault(b[:6], []).append(w)
@@ -371,22 +635,25 @@ def main():
         wi = imu_w[f.imu]
         if f.fresh & 1:
             c = struct.unpack("<3h", f.mag_counts)
-            key = struct.pack(">3h", *c)
-            cands = mag_by.get(key, [])
+            cands = mag_by.get(struct.pack(">3h", *c), [])
             if cands:
                 wm = min(cands, key=lambda w: abs(w - wi - f.mag_off / 1e6))
-                emag.append(f.mag_off / 1e3 - 1e3 * (wm - wi))
+                emag.append(f.mag_off / 1e3 - 1e3 * (wm - wi) + corr[2])
         if f.fresh & 4 and f.itow in gps_by:
-            egps.append(f.gps_off / 1e3 - 1e3 * (gps_by[f.itow] - wi))
-    am, ag = [abs(x) for x in emag], [abs(x) for x in egps]
-    bound = max(2.0, 2 * jit)  # two deliveries (the sample's and the IMU message's) each jitter
-    check("magnetometer offset vs injection times", len(am) > 1000 and pct(am, 99) <= bound,
-          f"|error| p50 {pct(am,50):.3f} / p99 {pct(am,99):.3f} / max {max(am):.3f} ms over {len(am)} "
-          f"fresh samples; asserted p99 <= max(2 ms, 2 x IMU delivery jitter p99 {jit:.2f} ms)")
-    check("GPS offset vs injection times", len(ag) > 50 and pct(ag, 99) <= bound,
-          f"|error| p50 {pct(ag,50):.3f} / p99 {pct(ag,99):.3f} / max {max(ag):.3f} ms over {len(ag)}")
+            egps.append(f.gps_off / 1e3 - 1e3 * (gps_by[f.itow] - wi) + corr[1])
+    # error = the sample's extra delivery delay - the IMU message's; each delivery is one wake-up of
+    # QEMU's I/O thread and one of its vCPU. Union bound: p99 |error| <= 2 x p99.5(delivery) <=
+    # 4 x p99.75(probe), plus QEMU's own delivery time on a quiet host (B0)
+    B0 = 0.5
+    b99 = B0 + 4 * L9975
+    for name, e, nmin in (("magnetometer", emag, 1000), ("GPS", egps, 50)):
+        a = [abs(x) for x in e]
+        ok = len(a) > nmin and abs(pct(e, 50)) <= 0.2 and pct(a, 99) <= b99
+        check(f"{name} offset vs injection times", ok,
+              f"signed p50 {pct(e,50):+.3f} ms; |error| {dist(a, fmt='.3f')} over fresh samples; asserted "
+              f"|p50| <= 0.2 ms and p99 <= {B0} + 4 x probe p99.75 {L9975:.3f} = {b99:.3f} ms")
 
-    # estimate vs truth
+    # ---- estimate vs truth, against the host replay of the same capture ------------------------
     truth = list(csv.DictReader(open(os.path.join(simdir, "truth.csv"))))
     tt = [float(r["t_true_s"]) for r in truth]
 
@@ -408,121 +675,242 @@ def main():
         return {k: math.sqrt(sum(x * x for x in v) / len(v)) if v else float("nan")
                 for k, v in e.items()}
 
-    rowsA = list(csv.DictReader(open(estA)))
-    pairs = []
-    j = 0
-    for row in rowsA:  # one row per decoded frame, in order: walk the recording by seq
-        seq = int(row["seq"])
-        while j < len(fa) and fa[j].seq != seq:
+    def pair(est_csv, frames):  # one estimate row per decoded frame, in order: walk by seq
+        out, j = [], 0
+        for row in csv.DictReader(open(est_csv)):
+            seq = int(row["seq"])
+            while j < len(frames) and frames[j].seq != seq:
+                j += 1
+            if j >= len(frames):
+                break
+            f = frames[j]
             j += 1
-        if j >= len(fa):
-            break
-        f = fa[j]
-        j += 1
-        if f.imu in imu_t and 10.0 <= imu_t[f.imu] / 1e9 < WINDOW[1]:
-            pairs.append((row, truth_at(imu_t[f.imu] / 1e9)))
+            if f.imu in imu_t and EST_WINDOW[0] <= imu_t[f.imu] / 1e9 < EST_WINDOW[1]:
+                out.append((row, truth_at(imu_t[f.imu] / 1e9)))
+        return out
+
+    pairs = pair(estA, fa)
     eq = errors(pairs)
+    rep_frames = [Frame(t, f) for t, f in parse_frames(
+        [(t / 1e9, b) for t, s, b in read_capture(os.path.join(repdir, "link.cap")) if s == 16])[0]]
+    rpairs = pair(os.path.join(repdir, "estimate.csv"), rep_frames)
+    er = errors(rpairs)
     rows_sim = list(csv.DictReader(open(os.path.join(simdir, "estimate.csv"))))
     first_imu = min(imu_t.values()) / 1e9
-    sim_pairs = [(r, truth_at(float(r["t_s"]) + first_imu)) for r in rows_sim
-                 if 10.0 <= float(r["t_s"]) + first_imu < WINDOW[1]]
-    es = errors(sim_pairs)
-    margin = {"roll": 2.0, "pitch": 2.0, "yaw": 5.0, "pos_h": 3.0}
-    ok = all(eq[k] <= es[k] + margin[k] for k in margin)
-    check("estimate follows truth (10 s .. kill, RMS)", ok and len(pairs) > 800,
-          ", ".join(f"{k} {eq[k]:.2f} (sim {es[k]:.2f}, +{margin[k]})" for k in margin)
-          + f" deg/m over {len(pairs)} frames")
-    check("estimate vertical position vs truth (RMS)", None,
-          f"{eq['pos_v']:.2f} m (sim {es['pos_v']:.2f} m): QEMU has no barometer (SPI2 not modelled: "
-          f"SensorsAbsent bit 3) and the gear switches read closed, so altitude rests on GPS alone")
+    es = errors([(r, truth_at(float(r["t_s"]) + first_imu)) for r in rows_sim
+                 if EST_WINDOW[0] <= float(r["t_s"]) + first_imu < EST_WINDOW[1]])
+    n_exp = len(rpairs) - lost - 5
+    ok = all(eq[k] <= er[k] + EST_MARGIN[k] for k in EST_MARGIN) and len(pairs) >= n_exp
+    check("estimate follows truth like the host replay of the same capture (RMS)", ok,
+          ", ".join(f"{k} {eq[k]:.3f} (replay {er[k]:.3f}, +{EST_MARGIN[k]})" for k in EST_MARGIN)
+          + f" deg/m over {len(pairs)} frames ({len(rpairs)} in the replay; asserted >= {n_exp}), capture s "
+          f"{EST_WINDOW[0]}-{EST_WINDOW[1]}")
+    check("closed-loop simulation with every sensor, for scale", None,
+          ", ".join(f"{k} {es[k]:.2f}" for k in EST_MARGIN) + " deg/m (with barometer, pilot PWM, real switches)")
 
-    # autonomous mode, and servo outputs following the commands (defmt health lines)
+    # ---- commands: the MCU applies the mode of the commands it receives ------------------------
+    # cmds[j]: the command answering fa[j] (the daemon answers every frame it decodes, in order):
+    # (lower bound of its arrival on the MCU clock = write time - cA, mode)
+    def answers(frames, cmds, c):
+        """{index of the frame answered: (lower bound of the command's arrival, mode)}"""
+        out, j = {}, 0
+        for t, b in cmds:
+            if len(b) != CMD_LEN:
+                continue
+            while j < len(frames) and frames[j].seq != b[3]:
+                j += 1
+            if j < len(frames):
+                out[j] = (t - c, b[4])
+                j += 1
+        return out
+
+    cmd_of = answers(fa, cmda, cA)
+    cB = min(f.t - f.m for f in fb) if fb else 0.0
+    cmd_of_b = answers(fb, cmdb, cB)
+    idx = {id(f): i for i, f in enumerate(fa)}
+    # command delay bound, measured where the commanded mode changes (the daemon's own decisions, and
+    # its first autonomous command after a start): the first frame showing the new mode was built
+    # (within 4 ms of its IMU time) after the command arrived
+    tb, lag = [], []
+    for frames, co in ((fa, cmd_of), (fb, cmd_of_b)):
+        for j, (a_lo, mode) in sorted(co.items()):
+            pm = co.get(j - 1)
+            if (pm and pm[1] != mode) or (pm is None and frames[j].mode != mode):
+                k = next((k for k in range(j + 1, min(j + 5, len(frames))) if frames[k].mode == mode), None)
+                if k is not None:
+                    tb.append(1e3 * (frames[k].m - a_lo) + UART_GAP_MIN_MS)
+                    lag.append(k - j)
+    # ... and from the frames' own transit: the commands take the same pty and QEMU I/O thread back,
+    # so their delay is bounded like the slowest frame's: its jitter + twice the fastest transit (the
+    # runner's absolute reading after the kill) + 4 ms
+    fwd_min = min(tdown) if fdown else 0.0
+    t_sym = max(fwd) + 2 * fwd_min + UART_GAP_MIN_MS
+    T_back = max(tb + [t_sym])
+    check("command delay bound T_back (arrival - write time, MCU clock)", None,
+          f"{T_back:.2f} ms = max of {len(tb)} commanded mode changes (first frame showing the new mode + 4 ms: "
+          f"{max(tb) if tb else float('nan'):.2f} ms; frames until applied {sorted(set(lag))}) and the frames' "
+          f"transit (max jitter {max(fwd):.2f} + 2 x fastest {fwd_min:.2f} + 4 = {t_sym:.2f} ms)")
+    # Frame k shows the mode of the last command the MCU accepted, if that one arrived within the last
+    # 40 ms (+1 ms servo update), else failsafe. A command answering frame s is accepted if it arrives
+    # before frame s+3 is sent; its arrival is in [a_lo, a_lo + T_back]; frames are built within 4 ms
+    # of their IMU time. So frame k's mode must be that of a command that possibly arrived before it,
+    # possibly was accepted and possibly was still in force; failsafe is allowed only if no command
+    # surely arrived, was surely accepted and was surely still in force.
+    G, TB = UART_GAP_MIN_MS / 1e3, T_back / 1e3
+    viol, one = [], 0
+    for f in win:
+        k = idx[id(f)]
+        allowed, sure = set(), False
+        for jj in range(max(0, k - 12), k):
+            c = cmd_of.get(jj)
+            if not c:
+                continue
+            a = c[0]
+            f3 = fa[jj + 3].m if jj + 3 < len(fa) else float("inf")
+            if a < f.m + G and a < f3 + G and a + TB + 0.041 > f.m:
+                allowed.add(c[1])
+            if a + TB < f.m and a + TB < f3 and a > f.m - 0.040:
+                sure = True
+        if not sure:
+            allowed.add(2)
+        if f.mode not in allowed:
+            viol.append((f.seq, f.mode, sorted(allowed)))
+        if cmd_of.get(k - 1) and f.mode == cmd_of[k - 1][1]:
+            one += 1
     modes_win = [f.mode for f in win]
-    auto_frac = modes_win.count(1) / max(1, len(modes_win))
+    cm = [cmd_of[idx[id(f)]][1] for f in win if idx[id(f)] in cmd_of]
+    rep_modes = [r["cmd_mode"] for r in csv.DictReader(open(os.path.join(repdir, "estimate.csv")))]
+    rep_win = [m for f, m in zip(rep_frames, rep_modes)
+               if f.imu in imu_t and WINDOW[0] <= imu_t[f.imu] / 1e9 < WINDOW[1]]
+    check("the MCU flies the mode it is commanded, frame by frame", not viol and len(win) > 1000,
+          f"{len(win)} frames: {modes_win.count(1)} autonomous, {modes_win.count(2)} failsafe (commands: "
+          f"{cm.count(1)} autonomous, {cm.count(2)} failsafe, the daemon's own decisions; host replay: "
+          f"{rep_win.count('autonomous')} / {rep_win.count('failsafe')}); mode = the answer to the previous "
+          f"frame in {one}; asserted for every frame: its mode is that of a command possibly accepted and in "
+          f"force (arrival within T_back of its write), failsafe only if none surely was: {len(viol)} "
+          f"violations {viol[:5]}")
+    # servo outputs (defmt health `mode=auto servos=[..]`) equal a command in force at that time
     hl = re.findall(r"^(\d+\.\d+) INFO\s+health \d+: .*?mode=(\w+) servos=\[([\d, ]+)\]", dlog, re.M)
-    widths = {tuple(struct.unpack_from("<5H", b, 5)) for _, b in cmda + cmdb if len(b) == CMD_LEN}
+    cmd_w = []  # (lower bound of arrival, widths) for daemons A and B
+    for t, b in cmda:
+        if len(b) == CMD_LEN:
+            cmd_w.append((t - cA, tuple(struct.unpack_from("<5H", b, 5))))
+    if fb:
+        cmd_w += [(t - cB, tuple(struct.unpack_from("<5H", b, 5))) for t, b in cmdb if len(b) == CMD_LEN]
     auto_lines = [(float(t), tuple(int(x) for x in s.split(","))) for t, m, s in hl if m.startswith("auto")]
-    match = sum(1 for _, s in auto_lines if s in widths)
-    fe = [f.mux_val for f in win if f.mux_id == 0x1B]
-    check("mode autonomous in the window", auto_frac >= 0.5,
-          f"{100*auto_frac:.1f} % of {len(win)} frames autonomous, FailsafeEntries "
-          f"{fe[0] if fe else None} -> {fe[-1] if fe else None} (commands delayed by the host past "
-          f"3 frames are rejected as stale); asserted >= 50 %")
-    check("servo outputs follow the commands (defmt health)", len(auto_lines) >= 10 and match >= 0.8 * len(auto_lines),
-          f"{len(auto_lines)} of {len(hl)} health lines autonomous; servo widths equal to a commanded "
-          f"tuple in {match}; e.g. {auto_lines[len(auto_lines)//2] if auto_lines else None}")
+    match = sum(1 for tl, sv in auto_lines
+                if any(w == sv and tl - 0.1 < a < tl for a, w in cmd_w))
+    check("servo outputs follow the commands (defmt health)",
+          len(auto_lines) >= 10 and match == len(auto_lines),
+          f"{len(auto_lines)} of {len(hl)} health lines autonomous; servo widths equal to a command received in "
+          f"the 100 ms before the line in {match}; e.g. {auto_lines[len(auto_lines)//2] if auto_lines else None}; "
+          f"asserted all")
 
-    # failsafe after the kill
-    last_cmd_host = cmda[-1][0] - offA  # runner clock (early by the fastest read latency)
-    # SIGKILL loses what the daemon's BufWriter held: if the recording's last command is older than
-    # a frame period + margin, commands are missing and the kill time (>= the real last command) is
-    # the reference; the asserted upper bounds stay valid with it.
-    ref = "last recorded command"
-    if t_kill - last_cmd_host > 0.020:
-        ref, last_cmd_host = f"kill (recording ends {1e3*(t_kill-last_cmd_host):.0f} ms before it)", t_kill
-    last_cmd_mcu = last_cmd_host + offM
-    after = [f for f in fa + fdown if f.mcu_us / 1e6 > last_cmd_mcu - 0.2]
-    first_fs = next((f for f in after if f.mode == 2 and f.mcu_us / 1e6 > last_cmd_mcu), None)
-    last_auto = [f for f in after if f.mode == 1]
-    if first_fs:
-        dt_fs = 1e3 * (first_fs.mcu_us / 1e6 - last_cmd_mcu)
-        dt_la = 1e3 * (last_auto[-1].mcu_us / 1e6 - last_cmd_mcu) if last_auto else float("nan")
-        prev = [f for f in after if f.mcu_us < first_fs.mcu_us]
-        gapf = 1e3 * (first_fs.mcu_us - prev[-1].mcu_us) / 1e6 if prev else float("nan")
-        # the mode changes at 40 ms (+1 ms servo update) but is only seen in the next frame built
-        ok = dt_la <= 41.0 + jit and dt_fs <= 41.0 + 1e3 * PERIOD_S + jit + 1.0
-        check("failsafe after the daemon is killed", ok,
-              f"reference {ref}, {1e3*(t_kill-last_cmd_host):.1f} ms before the kill -> last autonomous "
-              f"frame {dt_la:.1f} ms, first failsafe frame {dt_fs:.1f} ms (MCU clock; frames {gapf:.1f} ms apart); "
-              f"asserted last autonomous <= 41 + {jit:.1f} ms jitter, first failsafe <= 41 + 13.3 + jitter + 1 ms")
+    # ---- failsafe after the kill (MCU clock) ---------------------------------------------------
+    j_last = max(cmd_of) if cmd_of else None
+    last = cmd_of[j_last] if cmd_of else None
+    complete = bool(fdown and j_last == len(fa) - 1 and (fdown[0].seq - fa[-1].seq) & 0xFF == 1)
+    if last and fdown:
+        # The last recorded command cannot have arrived before it was written (a_lo). Its delay is
+        # bounded by the mode-change bound and by the frames' transit within 0.5 s of the kill (a host
+        # stall that delays the last command delays the frames around it as well). If the recording
+        # lost frames the daemon read and answered just before the kill, the last command was written
+        # before the kill: the latest arrival is then the kill + that bound.
+        tk = t_kill + offM
+        near = [x for f, x in zip(fa, fwd) if tk - 0.5 < f.m <= tk]
+        near += [x - fwd_min for f, x in zip(fdown, tdown) if f.m < tk + 0.5]
+        T_kill = max(tb + [max(near) + 2 * fwd_min + UART_GAP_MIN_MS]) if near else T_back
+        a_lo = last[0]
+        a_hi = a_lo + T_kill / 1e3 if complete else tk + T_kill / 1e3
+        post = sorted([f for f in fa[-4:] + fdown if f.m > a_lo - 0.1], key=lambda f: f.m)
+        first_fs = next((f for f in post if f.mode == 2 and f.m > a_lo), None)
+        autos = [f for f in post if f.mode == 1 and (first_fs is None or f.m < first_fs.m)]
+        if first_fs and autos:
+            la, fs = autos[-1].m, first_fs.m
+            consecutive = (first_fs.seq - autos[-1].seq) & 0xFF == 1
+            ok = last[1] == 1 and 1e3 * (fs - a_lo) >= 40.0 and 1e3 * (la - a_hi) <= 41.0 and consecutive
+            check("failsafe after the daemon is killed (emulated time)", ok,
+                  f"recording {'complete' if complete else 'lost frames'} up to the kill (last frame seq "
+                  f"{fa[-1].seq}, first unread {fdown[0].seq}); last command (mode {last[1]}) written at the kill "
+                  f"{1e3*(a_lo - tk):+.1f} ms, arrived by {1e3*(a_hi - tk):+.1f} ms (delay bound {T_kill:.1f} ms); "
+                  f"last autonomous frame {1e3*(la - a_lo):.1f} ms, first failsafe frame {1e3*(fs - a_lo):.1f} ms "
+                  f"after the write (frames {1e3*(fs - la):.1f} ms apart) -> pass-through between "
+                  f"{1e3*(la - a_hi):.1f} and {1e3*(fs - a_lo):.1f} ms after the command arrived (MCU clock); "
+                  f"asserted: last command autonomous, first failsafe >= 40 ms after the write, last autonomous "
+                  f"<= 41 ms after the latest arrival, the two frames consecutive")
+        else:
+            check("failsafe after the daemon is killed (emulated time)", False,
+                  f"no autonomous -> failsafe transition after the last command (last command mode {last[1]}, "
+                  f"{len(post)} frames)")
     else:
-        check("failsafe after the daemon is killed", False, "no failsafe frame seen after the last command")
+        check("failsafe after the daemon is killed (emulated time)", False,
+              f"{len(cmd_of)} commands recorded, {len(fdown)} frames read after the kill")
 
-    # resume after restart
+    # ---- resume after restart ------------------------------------------------------------------
     auto_b = next((f for f in fb if f.mode == 1), None)
-    offB = rec_offset(fb) if fb else 0
     if auto_b and fb:
+        offB = min(f.t - imu_w[f.imu] for f in fb if f.imu in imu_w)
         t_first = fb[0].t - offB
         t_auto = auto_b.t - offB
         check("autonomous again after the restart", t_auto - t_restart <= 1.0,
               f"first frame read {1e3*(t_first-t_restart):.0f} ms after the restart, first autonomous frame "
-              f"{1e3*(t_auto-t_restart):.0f} ms after it (host clock); asserted <= 1000 ms")
+              f"{1e3*(t_auto-t_restart):.0f} ms after it (host clock; {1e3*(auto_b.m - offM - t_restart):.0f} ms "
+              f"on the MCU clock); asserted <= 1000 ms")
     else:
         check("autonomous again after the restart", False, f"{len(fb)} frames, none autonomous")
 
-    # garbage: counters from the mux slot
-    allf = sorted(fa + fdown + fb, key=lambda f: f.mcu_us)
+    # ---- garbage -------------------------------------------------------------------------------
+    allf = sorted(fa + fdown + fb, key=lambda f: f.m)
 
-    def mux_around(mid, t_host):
+    def mux_pair(mid, t_host, settle=0.05):
+        """The last value of mux slot `mid` before t_host and the first one settle s after it."""
         tm = t_host + offM
-        before = [f.mux_val for f in allf if f.mux_id == mid and f.mcu_us / 1e6 < tm]
-        aft = [f.mux_val for f in allf if f.mux_id == mid and tm + 0.5 < f.mcu_us / 1e6 < tm + 3.0]
-        return (before[-1] if before else None), (aft[-1] if aft else None)
+        before = [f for f in allf if f.mux_id == mid and f.m < tm]
+        aft = [f for f in allf if f.mux_id == mid and f.m > tm + settle]
+        return (before[-1] if before else None), (aft[0] if aft else None)
 
-    g0, g1 = mux_around(0x14, gps_garbage_w[0])
-    gc0, gc1 = mux_around(0x13, gps_garbage_w[0])
-    nxt = [struct.unpack_from("<I", b, 6)[0] for s, w, b in writes[1] if w > gps_garbage_w[0]][:3]
-    nxt_itow = nxt[0] if nxt else None
-    got = [any(f.fresh & 4 and f.itow == it for f in allf) for it in nxt]
-    seen = any(got)  # QEMU also truncates NAV-SOLs on its own (see the counter), so 1 of the next 3
-    base = [f.mux_val for f in allf if f.mux_id == 0x14]
-    ok = g0 is not None and g1 is not None and (g1 - g0) % 65536 >= len(GPS_GARBAGE) and gc0 == gc1 and seen
-    check("garbage on the GPS port dropped and counted", ok,
-          f"GpsBytesDropped {g0} -> {g1} (+{len(GPS_GARBAGE)} garbage written; also grows by QEMU-truncated "
-          f"NAV-SOLs, {base[0] if base else None} -> {base[-1] if base else None} over the run), "
-          f"GpsChecksumErrors {gc0} -> {gc1}, next 3 NAV-SOL (from iTOW {nxt_itow}) in frames: {got}")
-    l0, l1 = mux_around(0x1A, link_garbage_w)
-    r0, r1 = mux_around(0x19, link_garbage_w)
-    fe0, fe1 = mux_around(0x1B, link_garbage_w)
-    around = [f for f in fa if abs(f.mcu_us / 1e6 - offM - link_garbage_w) < 1.0]
-    ok = l0 is not None and l1 is not None and (l1 - l0) % 65536 == len(LINK_GARBAGE) and r0 == r1 \
-        and gaps(around) == 0
-    check("garbage on the link dropped and counted", ok,
-          f"LinkBytesDropped {l0} -> {l1} (+{len(LINK_GARBAGE)} written), CommandsRejected {r0} -> {r1}, "
-          f"FailsafeEntries {fe0} -> {fe1} (as elsewhere: stale commands), frames within ±1 s: {len(around)}, "
-          f"autonomous {sum(1 for f in around if f.mode == 1)}, seq gaps {gaps(around)}")
+    d0, d1 = mux_pair(0x14, gps_garbage_w)
+    k0, k1 = mux_pair(0x13, gps_garbage_w)
+    nav = [(w + offM, struct.unpack_from("<I", b, 6)[0]) for s, w, b in writes[1]]
+    if d0 and d1 and k0 and k1:
+        between = [it for wm, it in nav if d0.m - 0.2 < wm < d1.m + 0.2]
+        missing = [it for it in between if not any(f.fresh & 4 and f.itow == it for f in allf)]
+        dd = (d1.mux_val - d0.mux_val) % 65536
+        dk = (k1.mux_val - k0.mux_val) % 65536
+        ok = dd == len(GPS_GARBAGE) + NAVSOL_LEN * len(missing) and dk == 0
+        check("garbage on the GPS port dropped and counted, nothing else lost", ok,
+              f"GpsBytesDropped {d0.mux_val} -> {d1.mux_val} (+{dd}) over MCU {d0.m:.3f}..{d1.m:.3f} s; "
+              f"{len(GPS_GARBAGE)} garbage bytes written; NAV-SOLs around it {len(between)}, missing from the "
+              f"frames {len(missing)} (each one QEMU truncated = {NAVSOL_LEN} dropped bytes); GpsChecksumErrors "
+              f"+{dk}; asserted +{len(GPS_GARBAGE)} + {NAVSOL_LEN} x missing, checksum +0")
+    else:
+        check("garbage on the GPS port dropped and counted, nothing else lost", False, "no counter frames")
+    l0, l1 = mux_pair(0x1A, link_garbage_w)
+    r0, r1 = mux_pair(0x19, link_garbage_w)
+    if l0 and l1 and r0 and r1:
+        dl = (l1.mux_val - l0.mux_val) % 65536
+        dr = (r1.mux_val - r0.mux_val) % 65536
+        around = [f for f in fa if l0.m - 0.5 <= f.m <= l1.m + 0.5]
+        # a command answering frame s is stale when it is processed after frame s+3 was sent (built
+        # within 4 ms of its IMU time): surely if written after that, possibly if within T_back
+        sure = maybe = n_c = 0
+        for j, (a, mode) in cmd_of.items():
+            if r0.m <= a <= r1.m and j + 3 < len(fa):
+                n_c += 1
+                f3 = fa[j + 3].m
+                if a > f3 + UART_GAP_MIN_MS / 1e3:
+                    sure += 1
+                elif a + T_back / 1e3 > f3:
+                    maybe += 1
+        ok = dl == len(LINK_GARBAGE) and sure <= dr <= sure + maybe and gaps(around) == 0
+        check("garbage on the link dropped and counted, nothing else lost", ok,
+              f"LinkBytesDropped {l0.mux_val} -> {l1.mux_val} (+{dl}, {len(LINK_GARBAGE)} written); "
+              f"CommandsRejected +{dr} over MCU {r0.m:.3f}..{r1.m:.3f} s with {n_c} commands, {sure} surely and "
+              f"{maybe} possibly stale; seq gaps {gaps(around)} in {len(around)} frames; asserted +{len(LINK_GARBAGE)} "
+              f"exactly, rejected in [{sure}, {sure + maybe}], no gap")
+    else:
+        check("garbage on the link dropped and counted, nothing else lost", False, "no counter frames")
 
-    # informational: the MCU's own health counters
     last_h = [ln for ln in dlog.splitlines() if "health" in ln or " bytes imu" in ln][-2:]
     check("MCU counters at the end (defmt)", None, " || ".join(x.strip() for x in last_h))
 
@@ -553,13 +941,11 @@ T_START = time.monotonic()
 if __name__ == "__main__":
     rc = 2
     try:
-        if os.geteuid() == 0:
-            os.nice(-5)  # QEMU, the daemon and the streamer inherit it (as the smoke checks did)
         rc = main()
     except BaseException as e:
         import traceback
         traceback.print_exc()
-        raw = os.path.join("/tmp/qemu-e2e", "qemu.raw")
+        raw = os.path.join(WORK[0], "qemu.raw")
         if os.path.exists(raw):
             out = subprocess.run(["defmt-print", "-e", ELF], stdin=open(raw, "rb"),
                                  capture_output=True, text=True).stdout

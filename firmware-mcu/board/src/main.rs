@@ -278,6 +278,8 @@ mod app {
 
         tick::spawn().ok();
         baro_tick::spawn().ok();
+        #[cfg(feature = "emulator")]
+        emulator_idle::spawn().ok();
 
         (
             Shared {
@@ -625,6 +627,19 @@ mod app {
             rtic::pend(MAIN_LOOP_IRQ);
             next += 1.millis();
             Mono::delay_until(next).await;
+        }
+    }
+
+    /// Emulator only: the idle loop sleeps (WFI) until the next interrupt. RTIC's default idle is a
+    /// busy `loop {}`; under QEMU that keeps a host core busy (the vCPU thread never halts), which on
+    /// a loaded CI host delays everything else the test needs (see docs/firmware.md, *QEMU timing*).
+    /// A priority-0 task runs in thread mode, below every interrupt; the hardware image has no such
+    /// task and keeps RTIC's idle unchanged.
+    #[cfg(feature = "emulator")]
+    #[task(priority = 0)]
+    async fn emulator_idle(_cx: emulator_idle::Context) {
+        loop {
+            cortex_m::asm::wfi();
         }
     }
 
