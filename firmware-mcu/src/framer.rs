@@ -170,6 +170,13 @@ impl<'a, const N: usize> UartFramer<'a, N> {
         self.gap_us = gap_us;
     }
 
+    /// Sets the line's timing explicitly: the first-byte correction (one character time, µs; 0 for
+    /// none) and the silence threshold, for a board whose thresholds are not the default 3 bytes.
+    pub fn set_line_timing(&mut self, byte_time_us: u32, gap_us: u32) {
+        self.byte_time_us = byte_time_us;
+        self.gap_us = gap_us;
+    }
+
     /// Adapts the silence threshold (3 byte times) and the reception-time correction to a new baud rate.
     pub fn set_baud(&mut self, baud: u32) {
         let byte_time_us = 10_000_000 / baud.max(1);
@@ -452,6 +459,33 @@ mod tests {
             framer.on_byte(*b, 10_260 + 260 * k as u32);
         }
         assert_eq!(buffer.latest().expect("published").t_first_us, 10_000);
+    }
+
+    #[test]
+    fn explicit_line_timing_sets_the_correction_and_the_threshold_apart() {
+        // The board's thresholds are its own (2.3 bytes for the IMU) and its correction one byte: a
+        // byte that comes 2 byte times after the previous one does not split the message.
+        let buffer = DoubleBuffer::<32>::new();
+        let counters = RxCounters::new();
+        let mut framer = UartFramer::new(
+            buffer.producer().expect("producer"),
+            &counters,
+            GX1_FRAMING,
+            0,
+        );
+        framer.set_line_timing(260, 600);
+        let msg = imu_message(1);
+        for (k, b) in msg.iter().enumerate() {
+            let late = if k >= 10 { 260 } else { 0 };
+            framer.on_byte(*b, 10_260 + 260 * k as u32 + late);
+        }
+        assert_eq!(buffer.latest().expect("published").t_first_us, 10_000);
+        framer.set_line_timing(0, 600);
+        for (k, b) in msg.iter().enumerate() {
+            framer.on_byte(*b, 50_000 + 260 * k as u32);
+        }
+        assert_eq!(buffer.latest().expect("published").t_first_us, 50_000);
+        assert_eq!(counters.snapshot().truncated, 0);
     }
 
     #[test]

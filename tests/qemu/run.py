@@ -55,9 +55,9 @@ CHAR_US = {0: 10e6 / 38400, 1: 10e6 / 9600, 2: 10e6 / 19200}
 PRIO = {"daemon": 30, "qemu": 20, "streamer": 20, "runner": 10}
 # Estimate vs the host replay of the same capture: RMS may exceed the replay's by at most this.
 EST_MARGIN = {"roll": 0.3, "pitch": 0.3, "yaw": 0.6, "pos_h": 0.3, "pos_v": 0.3}
-# The board creates its framers with `UartFramer::new(.., gap)`, which leaves the first-byte
-# correction (one character time) at 0; if the board ever calls `set_baud` on them, the offsets in
-# emulation shift by -(char time of the sensor - char time of the IMU): set this to True then.
+# The emulator image does not correct first-byte times for the character time (clocks::
+# CORRECT_RECEPTION_TIME: QEMU delivers bytes without baud timing; the hardware image does): were it
+# to, the offsets in emulation would shift by -(char time of the sensor - char time of the IMU).
 BOARD_SUBTRACTS_CHAR_TIME = False
 UART_GAP_MIN_MS = 4.0         # clocks::UART_GAP_MIN_US of the emulator build: a longer delivery stall cuts a message
 

@@ -322,6 +322,16 @@ pub const fn gap_us_for_baud(baud: u32) -> u32 {
 /// 5.2 ms of its 13.3 ms period. Never below [`clocks::UART_GAP_MIN_US`].
 pub const IMU_GAP_US: u32 = imu_gap_us_for_baud(38_400);
 
+/// The framers' first-byte correction at `baud`: one character time (10 bit times), µs; 0 where the
+/// line has no character time ([`clocks::CORRECT_RECEPTION_TIME`]).
+pub const fn byte_time_us_for_baud(baud: u32) -> u32 {
+    if clocks::CORRECT_RECEPTION_TIME {
+        10_000_000 / if baud == 0 { 1 } else { baud }
+    } else {
+        0
+    }
+}
+
 /// IMU silence threshold at `baud`: 2.3 byte times (600 µs at 38400), never below
 /// [`clocks::UART_GAP_MIN_US`].
 pub const fn imu_gap_us_for_baud(baud: u32) -> u32 {

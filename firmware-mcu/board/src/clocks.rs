@@ -43,6 +43,12 @@ pub const UART_GAP_MIN_US: u32 = 0;
 #[cfg(feature = "emulator")]
 pub const UART_GAP_MIN_US: u32 = 4_000;
 
+/// Whether a framer corrects a message's first-byte time for the byte's own reception time (one
+/// character, 10 bit times at 8N1: the RXNE interrupt fires at the stop bit, the message started at
+/// the start bit). Hardware: yes. QEMU: no, its USART hands a byte over when it arrives on the socket,
+/// with no character time to subtract.
+pub const CORRECT_RECEPTION_TIME: bool = cfg!(not(feature = "emulator"));
+
 /// RCC configuration: hardware, HSE 8 MHz → PLL → 168 MHz, APB1 /4 (42 MHz), APB2 /2 (84 MHz).
 #[cfg(not(feature = "emulator"))]
 pub fn rcc_config() -> Config {

@@ -327,7 +327,9 @@ mod app {
         if let Some((b, t)) = rx {
             if baud != *cx.local.baud {
                 *cx.local.baud = baud;
-                cx.local.imu_framer.set_gap_us(imu_gap_us_for_baud(baud));
+                cx.local
+                    .imu_framer
+                    .set_line_timing(byte_time_us_for_baud(baud), imu_gap_us_for_baud(baud));
             }
             stats::IMU_BYTES.inc();
             stats::IMU_LAST.set(b, t);
@@ -347,7 +349,9 @@ mod app {
         if let Some((b, t)) = rx {
             if baud != *cx.local.baud {
                 *cx.local.baud = baud;
-                cx.local.gps_framer.set_gap_us(gap_us_for_baud(baud));
+                cx.local
+                    .gps_framer
+                    .set_line_timing(byte_time_us_for_baud(baud), gap_us_for_baud(baud));
             }
             stats::GPS_BYTES.inc();
             cx.local.gps_framer.on_byte(b, t);
@@ -364,7 +368,9 @@ mod app {
         if let Some((b, t)) = rx {
             if baud != *cx.local.baud {
                 *cx.local.baud = baud;
-                cx.local.mag_framer.set_gap_us(gap_us_for_baud(baud));
+                cx.local
+                    .mag_framer
+                    .set_line_timing(byte_time_us_for_baud(baud), gap_us_for_baud(baud));
             }
             stats::MAG_BYTES.inc();
             cx.local.mag_framer.on_byte(b, t);
