@@ -52,7 +52,7 @@ fn update<const M: usize>(
     sigma: f64,
     bounds: &(Vector, Vector),
 ) -> Outcome {
-    let r = SMatrix::<f64, M, M>::identity() * (sigma * sigma);
+    let r = SVector::<f64, M>::repeat(sigma * sigma);
     let out = fuse(&mut x.0, p, &(meas - y), &c, &r, chi2_quantile(M, 0.9999));
     if matches!(out, Outcome::Fused { .. }) {
         x.normalize_quaternion();

@@ -16,6 +16,13 @@
 //! measurement arrived on time; the cost is a few replayed steps per GPS solution (15 at 200 ms), which
 //! is far less than the 13.3 ms budget. An aid older than the history is dropped and counted.
 //!
+//! An aid that falls in the *newest* interval — the magnetometer's, a few ms old, in every frame —
+//! needs no rewind: [`Filter::step`] files the frame's aids before it integrates that interval, so
+//! the interval is integrated once, in time order (predict to the aid, fuse it, predict on to the
+//! frame's time, fuse the IMU). That is the same computation, bit for bit, as filing the aid after
+//! the step and replaying the interval, without the first pass (tests: a twin filter fed each
+//! sample one frame late agrees exactly).
+//!
 //! # No allocation in steady state
 //!
 //! Once initialised, [`Filter::step`] allocates and frees nothing: the history is a ring of
@@ -35,7 +42,7 @@ use crate::geodesy::LocalNed;
 use crate::notch::Notch;
 use crate::process::{predict, ImuInputNoise, ImuSample, Inputs, ProcessModel};
 use crate::update::{
-    bound_diagonal, chi2_quantile, fuse, project_unit_quaternion, Cov, Outcome, Vector,
+    all_finite, bound_diagonal, chi2_quantile, fuse, project_unit_quaternion, Cov, Outcome, Vector,
 };
 
 /// A notch on the IMU channels.
@@ -184,6 +191,10 @@ pub struct Filter {
     stats: [SourceStats; 6],
     gps_frame: Option<LocalNed>,
     baro_reference_m: Option<f64>,
+    /// Barometer readings on the gear before the first lift-off: their sum and count.
+    baro_on_ground: (f64, u32),
+    /// The landing switches have opened at least once since initialisation.
+    lifted_off: bool,
     mag_reference: Option<Vector3<f64>>,
     notches: Vec<[Notch; 6]>,
     non_finite_resets: u64,
@@ -221,6 +232,8 @@ impl Filter {
             stats: [SourceStats::default(); 6],
             gps_frame: None,
             baro_reference_m: None,
+            baro_on_ground: (0.0, 0),
+            lifted_off: false,
             mag_reference: cfg.mag_reference_ned_t,
             notches,
             non_finite_resets: 0,
@@ -294,7 +307,7 @@ impl Filter {
 
     /// Whether the estimate is fit to fly on: finite, and its attitude and velocity uncertainty small.
     pub fn healthy(&self) -> bool {
-        let finite = self.x.0.iter().all(|v| v.is_finite()) && self.p.iter().all(|v| v.is_finite());
+        let finite = all_finite(self.x.0.as_slice()) && all_finite(self.p.as_slice());
         finite
             && self.initialized()
             && (s::Q0..=s::Q3).all(|i| self.p[(i, i)] < 0.01)
@@ -350,7 +363,7 @@ impl Filter {
             });
             self.initialize(t_s, &mean, mag.as_slice(), on_ground);
             self.push_node(t_s, controls, on_ground, Some(sample));
-            self.add_aids(aids);
+            self.add_aids(aids.iter());
             return;
         }
         if let Some(last) = self.history.back_mut() {
@@ -358,10 +371,27 @@ impl Filter {
             last.controls = controls;
             last.on_ground = on_ground;
         }
-        let last_t = self.history.back().map_or(t_s, |n| n.t_s);
-        let (mut x, mut p) = (self.x, self.p);
+        self.lifted_off |= !on_ground;
+        // Aids measured before t_s are filed into their intervals *before* the newest interval is
+        // integrated: one in the newest interval (the magnetometer's, a few ms old) is then fused
+        // on the way, in time order (predict to it, fuse it, predict on to t_s, fuse the IMU),
+        // and the interval is integrated once; an older one rewinds and replays from its interval.
+        // Only nodes that survive this step's push are filed into (as before, when aids were filed
+        // after the push).
+        let kept_from = self.nodes_dropped_by_push(t_s);
+        let before_now = |a: &&TimedAid| a.t_s < t_s;
+        let earliest = self.file_aids(aids.iter().filter(before_now), t_s, kept_from);
+        let (mut x, mut p, from_t) = match earliest {
+            Some(k) => self.replay_from(k),
+            None => {
+                let t = self.history.back().map_or(t_s, |n| {
+                    n.aids.last().map_or(n.t_s, |(a, _)| a.t_s.max(n.t_s))
+                });
+                (self.x, self.p, t)
+            }
+        };
         if let Some(last) = self.history.back() {
-            self.predict_node(&mut x, &mut p, last, last_t, t_s);
+            self.predict_node(&mut x, &mut p, last, from_t, t_s);
         }
         let outcomes = match imu {
             Some(sample) => self.fuse_imu(&mut x, &mut p, &sample, &controls, on_ground),
@@ -374,7 +404,8 @@ impl Filter {
         if let Some(node) = self.history.back_mut() {
             node.imu_outcomes = outcomes;
         }
-        self.add_aids(aids);
+        // The others (at or after t_s): at the new node, fused after its IMU update.
+        self.add_aids(aids.iter().filter(|a| !before_now(a)));
         self.guard(t_s);
     }
 
@@ -514,13 +545,13 @@ impl Filter {
             return [None, None]; // the kinematic model takes the IMU as its input
         }
         let (y, c) = aids::accel(x, controls, &self.cfg.params, on_ground);
-        let r = SMatrix::<f64, 3, 3>::identity() * self.cfg.accel_sigma_mps2.powi(2);
+        let r = Vector3::repeat(self.cfg.accel_sigma_mps2.powi(2));
         let accel = self.fuse3(x, p, &(imu.f_b_mps2 - y), &c, &r, Source::Accel);
         if self.gyro_stuck() {
             return [Some((Source::Accel, accel)), None];
         }
         let (y, c) = aids::gyro(x);
-        let r = SMatrix::<f64, 3, 3>::identity() * self.cfg.gyro_sigma_radps.powi(2);
+        let r = Vector3::repeat(self.cfg.gyro_sigma_radps.powi(2));
         let gyro = self.fuse3(x, p, &(imu.omega_b_radps - y), &c, &r, Source::Gyro);
         [Some((Source::Accel, accel)), Some((Source::Gyro, gyro))]
     }
@@ -531,7 +562,7 @@ impl Filter {
         p: &mut Cov,
         nu: &Vector3<f64>,
         c: &SMatrix<f64, 3, 23>,
-        r: &SMatrix<f64, 3, 3>,
+        r: &Vector3<f64>,
         source: Source,
     ) -> Outcome {
         let out = fuse(&mut x.0, p, nu, c, r, self.gate(source, 3));
@@ -551,7 +582,7 @@ impl Filter {
                     return [None, None];
                 };
                 let (y, c) = aids::mag(x, &reference);
-                let r = SMatrix::<f64, 3, 3>::identity() * self.cfg.mag_sigma_t.powi(2);
+                let r = Vector3::repeat(self.cfg.mag_sigma_t.powi(2));
                 [
                     Some((
                         Source::Mag,
@@ -565,7 +596,7 @@ impl Filter {
                 let reference = *self.baro_reference_m.get_or_insert(alt_m + x.0[s::Z]);
                 let (y, c) = aids::baro(x);
                 let nu = SVector::<f64, 1>::new(alt_m - reference - y[0]);
-                let r = SMatrix::<f64, 1, 1>::new(self.cfg.baro_sigma_m.powi(2));
+                let r = SVector::<f64, 1>::new(self.cfg.baro_sigma_m.powi(2));
                 let out = fuse(&mut x.0, p, &nu, &c, &r, self.gate(Source::Baro, 1));
                 if matches!(out, Outcome::Fused { .. }) {
                     bound_diagonal(p, &self.p_min, &self.p_max);
@@ -597,10 +628,11 @@ impl Filter {
                 let sp = p_acc_m.max(self.cfg.gps_pos_sigma_min_m);
                 let sv = s_acc_mps.max(self.cfg.gps_vel_sigma_min_mps);
                 let (y, c) = aids::gps_pos(x);
-                let eye = SMatrix::<f64, 3, 3>::identity();
-                let pos_out = self.fuse3(x, p, &(pos - y), &c, &(eye * sp * sp), Source::GpsPos);
+                let r = Vector3::repeat(sp * sp);
+                let pos_out = self.fuse3(x, p, &(pos - y), &c, &r, Source::GpsPos);
                 let (y, c) = aids::gps_vel(x);
-                let vel_out = self.fuse3(x, p, &(vel - y), &c, &(eye * sv * sv), Source::GpsVel);
+                let r = Vector3::repeat(sv * sv);
+                let vel_out = self.fuse3(x, p, &(vel - y), &c, &r, Source::GpsVel);
                 [
                     Some((Source::GpsPos, pos_out)),
                     Some((Source::GpsVel, vel_out)),
@@ -609,18 +641,49 @@ impl Filter {
         }
     }
 
+    /// How many of the oldest nodes [`Self::push_node`] at `t_s` will drop (the ring full, then
+    /// the nodes older than `history_s`).
+    fn nodes_dropped_by_push(&self, t_s: f64) -> usize {
+        let mut n = usize::from(self.history.len() >= self.history_cap);
+        while self
+            .history
+            .get(n)
+            .is_some_and(|node| t_s - node.t_s > self.cfg.history_s)
+        {
+            n += 1;
+        }
+        n
+    }
+
     /// Files each aid into the interval of its time and replays from the earliest one touched.
-    fn add_aids(&mut self, new: &[TimedAid]) {
+    fn add_aids<'a>(&mut self, new: impl Iterator<Item = &'a TimedAid>) {
         let Some(now) = self.history.back().map(|n| n.t_s) else {
             return;
         };
+        if let Some(k) = self.file_aids(new, now, 0) {
+            let (x, p, _) = self.replay_from(k);
+            self.x = x;
+            self.p = p;
+        }
+    }
+
+    /// Files each aid (its time clamped to `now`) into the interval it falls in, among the nodes
+    /// from `kept_from` on; returns the earliest node touched. An aid that finds no interval (or a
+    /// full one) is counted as too old.
+    fn file_aids<'a>(
+        &mut self,
+        new: impl Iterator<Item = &'a TimedAid>,
+        now: f64,
+        kept_from: usize,
+    ) -> Option<usize> {
         let mut earliest: Option<usize> = None;
         for aid in new {
             if !aid.t_s.is_finite() {
                 continue;
             }
             let t = aid.t_s.min(now);
-            let filed = self.history.iter().rposition(|n| n.t_s <= t).filter(|&k| {
+            let found = self.history.iter().rposition(|n| n.t_s <= t);
+            let filed = found.filter(|&k| k >= kept_from).filter(|&k| {
                 let node = &mut self.history[k];
                 let at = node.aids.partition_point(|(a, _)| a.t_s <= t);
                 let entry = (
@@ -641,23 +704,46 @@ impl Filter {
                 self.stats[source.index()].too_old += 1;
                 continue;
             };
+            if let Aid::Baro(alt_m) = aid.aid {
+                self.refine_baro_reference(alt_m, k);
+            }
             earliest = Some(earliest.map_or(k, |e| e.min(k)));
         }
-        if let Some(k) = earliest {
-            self.replay_from(k);
-        }
+        earliest
     }
 
-    /// Re-runs the filter from node `k` to now with every input and measurement of the history.
-    fn replay_from(&mut self, k: usize) {
-        let Some(start) = self.history.get(k) else {
+    /// The barometer's vertical reference is the ground's altitude (the frame's z = 0 is the
+    /// take-off point): on the gear before the first lift-off, every reading filed (into node `k`)
+    /// refines it as the mean of the readings so far, so that the MS5534's 0.1 mbar (0.84 m)
+    /// quantisation and its noise average out instead of one reading setting the zero for the whole
+    /// flight. From the lift-off on the reference stays. (Started in the air, the first reading is
+    /// made the current height estimate instead: `fuse_aid`.)
+    fn refine_baro_reference(&mut self, alt_m: f64, k: usize) {
+        let Some(node) = self.history.get(k) else {
             return;
+        };
+        if self.lifted_off || !node.on_ground || !alt_m.is_finite() {
+            return;
+        }
+        let (sum, n) = &mut self.baro_on_ground;
+        *sum += alt_m;
+        *n += 1;
+        self.baro_reference_m = Some(*sum / f64::from(*n));
+    }
+
+    /// Re-runs the filter from node `k` through the newest node's aids with every input and
+    /// measurement of the history; returns the state, its covariance and its time (the newest
+    /// node's last aid, or the node itself).
+    fn replay_from(&mut self, k: usize) -> (State23, Cov, f64) {
+        let Some(start) = self.history.get(k) else {
+            return (self.x, self.p, self.time_s().unwrap_or(0.0));
         };
         let (mut x, mut p) = (start.x, start.p);
         let last = self.history.len() - 1;
+        let mut t = start.t_s;
         // By index, the nodes in place (a node is several kB): nothing here is copied or allocated.
         for i in k..=last {
-            let mut t = self.history[i].t_s;
+            t = self.history[i].t_s;
             for j in 0..self.history[i].aids.len() {
                 let (aid, old) = self.history[i].aids[j];
                 self.predict_node(&mut x, &mut p, &self.history[i], t, aid.t_s);
@@ -680,13 +766,12 @@ impl Filter {
                 self.history[i + 1].p = p;
             }
         }
-        self.x = x;
-        self.p = p;
+        (x, p, t)
     }
 
     /// A non-finite estimate is never used: re-initialise from the last IMU sample.
     fn guard(&mut self, t_s: f64) {
-        if self.x.0.iter().all(|v| v.is_finite()) && self.p.iter().all(|v| v.is_finite()) {
+        if all_finite(self.x.0.as_slice()) && all_finite(self.p.as_slice()) {
             return;
         }
         self.non_finite_resets += 1;

@@ -327,3 +327,111 @@ fn the_history_keeps_its_reserved_capacity() {
     // 0.1 s at 300 Hz is 30 steps back: within the 53 nodes, so every reading was filed.
     assert_eq!(filter.stats()[Source::Baro.index()].too_old, 0);
 }
+
+/// An aid that falls in the newest interval (the magnetometer's, 4 ms old) is fused on the way —
+/// predict to it, fuse it, predict on, fuse the IMU — and the interval is integrated once. That is
+/// bit for bit the estimate that rewinding and replaying gives: a twin filter that receives each
+/// sample one frame later (so that it lands in an older interval) agrees exactly once it has it,
+/// state, covariance and counters, with both process models.
+#[test]
+fn an_aid_in_the_newest_interval_is_fused_on_the_way_exactly_as_a_replay_would() {
+    for model in [ProcessModel::Helicopter, ProcessModel::Kinematic] {
+        let cfg = EkfConfig {
+            mag_reference_ned_t: Some(Vector3::new(2.1e-5, 0.2e-5, 4.3e-5)),
+            ..EkfConfig::paper_defaults(model)
+        };
+        let (mut on_time, mut late) = (Filter::new(cfg.clone()), Filter::new(cfg));
+        let mut noise = Gauss(11);
+        let mut pending: Option<TimedAid> = None;
+        let mut compared = 0;
+        for k in 0..400 {
+            let t = k as f64 * DT;
+            let imu = ImuSample {
+                f_b_mps2: Vector3::new(0.2, -0.1, -9.8)
+                    + Vector3::from_fn(|_, _| 0.3 * noise.normal()),
+                omega_b_radps: Vector3::from_fn(|_, _| 0.02 * noise.normal()),
+            };
+            let controls = Controls {
+                delta_lon: 20.0 * noise.normal(),
+                delta_col: 600.0,
+                ..Controls::default()
+            };
+            let mag = TimedAid {
+                t_s: t - 0.004,
+                aid: Aid::Mag(
+                    Vector3::new(2.1e-5, 0.2e-5, 4.3e-5)
+                        + Vector3::from_fn(|_, _| 3e-7 * noise.normal()),
+                ),
+            };
+            if k < 60 || k % 2 == 0 {
+                // Both get the sample with its frame (on even steps only the on-time twin).
+                on_time.step(t, controls, false, Some(imu), &[mag]);
+                if k < 60 {
+                    late.step(t, controls, false, Some(imu), &[mag]);
+                } else {
+                    late.step(t, controls, false, Some(imu), &[]);
+                    pending = Some(mag);
+                }
+            } else {
+                // The late twin receives the previous frame's sample now: rewind and replay.
+                on_time.step(t, controls, false, Some(imu), &[]);
+                late.step(t, controls, false, Some(imu), pending.as_slice());
+                assert_eq!(on_time.state(), late.state(), "{model:?} step {k}");
+                assert_eq!(
+                    on_time.covariance(),
+                    late.covariance(),
+                    "{model:?} step {k}"
+                );
+                assert_eq!(on_time.stats(), late.stats(), "{model:?} step {k}");
+                compared += 1;
+            }
+        }
+        assert!(compared > 100);
+        assert!(
+            on_time.stats()[Source::Mag.index()].fused > 150,
+            "{:?}",
+            on_time.stats()
+        );
+    }
+}
+
+/// The barometer's reading alternates between two quantisation levels 0.84 m apart, as the MS5534's
+/// does on the ground. On the gear the reference becomes their mean; after the lift-off it stays. Returns the mean estimated height (−z) over the last 5 s of
+/// 10 s on the gear and 10 s in the air at rest, the readings going on alike (kinematic model).
+fn height_over_the_baro_midpoint(refine_on_ground: bool) -> f64 {
+    let mut filter = Filter::new(EkfConfig::paper_defaults(ProcessModel::Kinematic));
+    let g = Parameters::paper_airframe().g;
+    let imu = ImuSample {
+        f_b_mps2: Vector3::new(0.0, 0.0, -g),
+        omega_b_radps: Vector3::zeros(),
+    };
+    let (mut sum, mut n) = (0.0, 0);
+    for k in 0..(20.0 / DT) as usize {
+        let t = k as f64 * DT;
+        let on_ground = t < 10.0 && refine_on_ground;
+        let level = if (k / 4) % 2 == 0 { 100.84 } else { 100.0 };
+        let aids = [TimedAid {
+            t_s: t - 0.0175,
+            aid: Aid::Baro(level),
+        }];
+        filter.step(t, Controls::default(), on_ground, Some(imu), &aids);
+        if t >= 15.0 {
+            sum -= filter.state().position().z;
+            n += 1;
+        }
+    }
+    sum / f64::from(n)
+}
+
+#[test]
+fn on_the_gear_the_barometer_zero_is_the_mean_of_its_readings() {
+    // With the switches closed for 10 s the zero is the levels' mean: the height is ≈ 0.
+    let refined = height_over_the_baro_midpoint(true);
+    assert!(refined.abs() < 0.05, "height {refined}");
+    // Started in the air, the first reading fused (one of the levels) is the zero: half a step off.
+    let first_reading = height_over_the_baro_midpoint(false);
+    assert!(
+        (first_reading.abs() - 0.42).abs() < 0.1,
+        "height {first_reading}"
+    );
+}

@@ -24,7 +24,7 @@ use heli_model::state::{self as s, State23, N_STATES};
 use heli_model::{Controls, Parameters};
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use crate::update::{symmetrize, Cov, Vector, N};
+use crate::update::{Cov, Vector, N};
 
 /// Which process model drives the prediction.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -98,13 +98,14 @@ pub struct Inputs<'a> {
     pub params: &'a Parameters,
 }
 
-/// F(X, U) and A = ∂F/∂X, plus the IMU-noise covariance density for the kinematic model.
+/// F(X, U) and A = ∂F/∂X, plus the IMU-noise covariance density for the kinematic model (`None` for
+/// the helicopter model, whose Q is diagonal).
 fn f_and_a(
     model: ProcessModel,
     x: &State23,
     inputs: &Inputs<'_>,
     imu_noise: &ImuInputNoise,
-) -> (Vector, Cov, Cov) {
+) -> (Vector, Cov, Option<Cov>) {
     match model {
         ProcessModel::Helicopter => {
             let (f, a) = heli_model::derivative_and_jacobian(
@@ -113,7 +114,7 @@ fn f_and_a(
                 inputs.params,
                 inputs.on_ground,
             );
-            (f, a, Cov::zeros())
+            (f, a, None)
         }
         ProcessModel::Kinematic => {
             let imu = inputs.imu.unwrap_or(ImuSample {
@@ -149,7 +150,7 @@ fn f_and_a(
                 noise[(k, k)] = imu_noise.accel_density.powi(2);
                 noise[(3 + k, 3 + k)] = imu_noise.gyro_density.powi(2);
             }
-            (f, a, g * noise * g.transpose())
+            (f, a, Some(g * noise * g.transpose()))
         }
     }
 }
@@ -168,83 +169,165 @@ pub fn predict(
         return;
     }
     let (f, a, q_imu) = f_and_a(model, x, inputs, imu_noise);
-    let q = Cov::from_diagonal(q_diag) + q_imu;
     x.0 += f * dt_s;
     x.normalize_quaternion();
-    *p = propagate_covariance(p, &a, &q, dt_s);
+    propagate_covariance(p, &a, q_diag, q_imu.as_ref(), dt_s);
 }
 
-/// The rows of a 23×23 matrix as lists of their non-zero entries (column, value), in column order.
-struct SparseRows {
+/// A matrix as its columns (nalgebra's storage is column-major: `m.data.0[j]` is column j).
+type Columns = [[f64; N]; N];
+
+/// y += a x over a whole column (a fixed length, so the loop is unrolled and vectorised).
+#[inline(always)]
+fn axpy(y: &mut [f64; N], a: f64, x: &[f64; N]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
+/// The rows of A as lists of the columns of their non-zero entries, in column order (the values
+/// are read from A).
+struct SparseRows<'a> {
+    a: &'a Columns,
     len: [usize; N],
-    col: [[usize; N]; N],
-    val: [[f64; N]; N],
+    col: [[u8; N]; N],
 }
 
-impl SparseRows {
-    fn from_fn(entry: impl Fn(usize, usize) -> f64) -> Self {
+impl<'a> SparseRows<'a> {
+    fn new(a: &'a Cov) -> Self {
         let mut out = Self {
+            a: &a.data.0,
             len: [0; N],
             col: [[0; N]; N],
-            val: [[0.0; N]; N],
         };
-        for i in 0..N {
-            for j in 0..N {
-                let v = entry(i, j);
-                if v != 0.0 {
-                    let n = out.len[i];
-                    out.col[i][n] = j;
-                    out.val[i][n] = v;
-                    out.len[i] = n + 1;
+        // Column-major storage: scanning it column by column fills each row in column order. A
+        // bit mask of each column's non-zero rows first (branch-free), then its set bits.
+        for (j, column) in a.data.0.iter().enumerate() {
+            let mut mask = 0u32;
+            for (i, v) in column.iter().enumerate() {
+                mask |= u32::from(*v != 0.0) << i;
+            }
+            while mask != 0 {
+                let i = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if let (Some(n), Some(cols)) = (out.len.get_mut(i), out.col.get_mut(i)) {
+                    cols[*n] = j as u8;
+                    *n += 1;
                 }
             }
         }
         out
     }
 
-    /// m · selfᵀ: column i is Σ_k self_ik m[:, k], contiguous column operations (storage is
-    /// column-major) over the non-zeros of self's row i only.
-    fn dense_mul_transpose(&self, m: &Cov) -> Cov {
-        let mut out = Cov::zeros();
-        let src = m.as_slice();
-        for (i, dst) in out.as_mut_slice().chunks_exact_mut(N).enumerate() {
-            for (&k, &v) in self.col[i][..self.len[i]]
-                .iter()
-                .zip(&self.val[i][..self.len[i]])
-            {
-                for (d, s) in dst.iter_mut().zip(&src[k * N..(k + 1) * N]) {
-                    *d += v * s;
-                }
+    /// Row i's non-zero entries (column k, a_ik).
+    #[inline(always)]
+    fn row(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        self.col[i][..self.len[i]].iter().map(move |&k| {
+            let k = usize::from(k);
+            (k, self.a[k][i])
+        })
+    }
+
+    /// M Aᵀ as columns: column j is Σₖ a_jk M[:, k] (one column axpy per non-zero of row j).
+    fn times_transpose(&self, m: &Columns) -> Columns {
+        let mut out = [[0.0; N]; N];
+        for (j, dst) in out.iter_mut().enumerate() {
+            for (k, a) in self.row(j) {
+                axpy(dst, a, &m[k]);
             }
         }
         out
-    }
-
-    /// self · m, as (mᵀ · selfᵀ)ᵀ.
-    fn mul_dense(&self, m: &Cov) -> Cov {
-        self.dense_mul_transpose(&m.transpose()).transpose()
     }
 }
 
-/// The paper's covariance prediction, term for term,
-/// `P_p = (I + A Ts) P (I + A Ts)ᵀ + Q Ts + (A Q + Q Aᵀ) Ts²/2 + A Q Aᵀ Ts³/3`,
-/// evaluated through the sparsity of A, found at run time: Φ = I + A Ts and A are stored as lists of
-/// their non-zero entries per row, so Φ P, (Φ P) Φᵀ, A Q and (A Q) Aᵀ each cost N × (non-zeros)
-/// instead of N³. At hover (level, at rest) 41 of A's 529 entries are non-zero: nothing depends on
-/// the position, the rotor and unknown-force states act through a few rows only; in flight the
-/// velocity, attitude and rate blocks fill in, still well under half. Q may be any matrix (diagonal
-/// for the helicopter model, with the IMU's blocks for the kinematic one). The sum is symmetrised
-/// as before.
-pub fn propagate_covariance(p: &Cov, a: &Cov, q: &Cov, dt_s: f64) -> Cov {
-    let phi = SparseRows::from_fn(|i, j| f64::from(u8::from(i == j)) + a[(i, j)] * dt_s);
-    let a_rows = SparseRows::from_fn(|i, j| a[(i, j)]);
-    let phi_p_phit = phi.dense_mul_transpose(&phi.mul_dense(p));
-    let aq = a_rows.mul_dense(q);
-    let aqat = a_rows.dense_mul_transpose(&aq);
-    let (h2, h3) = (dt_s * dt_s / 2.0, dt_s * dt_s * dt_s / 3.0);
-    let mut out = phi_p_phit + q * dt_s + (aq + aq.transpose()) * h2 + aqat * h3;
-    symmetrize(&mut out);
-    out
+/// The paper's covariance prediction, in place,
+/// `P ← (I + A Ts) P (I + A Ts)ᵀ + Q Ts + (A Q + Q Aᵀ) Ts²/2 + A Q Aᵀ Ts³/3`,
+/// with Q = diag(`q_diag`) + `q_extra` (the helicopter model's Q is diagonal; the kinematic one adds
+/// the IMU's noise through G), evaluated through the sparsity of A, found at run time.
+///
+/// With W = P Aᵀ and U = Q Aᵀ (P and Q symmetric), the sum is regrouped as
+///
+/// ```text
+/// P⁺ = Y + Yᵀ,   Y = P/2 + Ts Q/2 + Ts W₂ + (Ts²/2) (A Z)ᵀ,   W₂ = W + (Ts/2) U,   Z = W + (Ts/3) U
+/// ```
+///
+/// (Φ P Φᵀ = P + Ts (A P + P Aᵀ) + Ts² A P Aᵀ, and A Z = A P Aᵀ + (Ts/3) A Q Aᵀ, symmetric), the
+/// same value to rounding. A is kept as the lists of its non-zero entries per row, and both
+/// products are sums of whole-column axpys, one per non-zero: W's column j is Σₖ a_jk P[:, k], and
+/// row j of A Z is Σₖ a_jk Z[k, :] (Z stored transposed). U is sparse for a diagonal Q (entry (k, j)
+/// is q_k a_jk) and N × nnz otherwise. The last pass writes Y + Yᵀ into both triangles, so P stays
+/// exactly symmetric (and the rounding of A Z is symmetrised). At hover 41 of A's 529 entries are
+/// non-zero, about 110 in flight: 2 N × nnz ≈ 5 000 multiply-adds instead of 4 N³ ≈ 49 000.
+pub fn propagate_covariance(
+    p: &mut Cov,
+    a: &Cov,
+    q_diag: &Vector,
+    q_extra: Option<&Cov>,
+    dt_s: f64,
+) {
+    let rows = SparseRows::new(a);
+    let (h2, h3) = (dt_s / 2.0, dt_s / 3.0);
+    // w[j] = column j of W; zt[k] = row k of Z (Z transposed, so that a row of A Z is a sum of
+    // contiguous rows).
+    let mut w = rows.times_transpose(&p.data.0);
+    let mut zt = [[0.0; N]; N];
+    for (j, wj) in w.iter().enumerate() {
+        for (k, v) in wj.iter().enumerate() {
+            zt[k][j] = *v;
+        }
+    }
+    match q_extra {
+        None => {
+            for j in 0..N {
+                for (k, a) in rows.row(j) {
+                    let u = q_diag[k] * a; // U_kj
+                    zt[k][j] += h3 * u;
+                    w[j][k] += h2 * u;
+                }
+            }
+        }
+        Some(q) => {
+            let mut u = rows.times_transpose(&q.data.0); // u[j] = column j of U
+            for (j, uj) in u.iter_mut().enumerate() {
+                for (k, a) in rows.row(j) {
+                    uj[k] += q_diag[k] * a;
+                }
+            }
+            for (j, (wj, uj)) in w.iter_mut().zip(&u).enumerate() {
+                for (k, (wk, uk)) in wj.iter_mut().zip(uj).enumerate() {
+                    zt[k][j] += h3 * uk;
+                    *wk += h2 * uk;
+                }
+            }
+        }
+    }
+    let half_ts2 = dt_s * dt_s / 2.0;
+    let cols = &mut p.data.0;
+    for (j, (col, wj)) in cols.iter_mut().zip(&w).enumerate() {
+        let mut az = [0.0; N]; // row j of A Z
+        for (k, a) in rows.row(j) {
+            axpy(&mut az, a, &zt[k]);
+        }
+        for ((v, wi), azi) in col.iter_mut().zip(wj).zip(&az) {
+            *v = 0.5 * *v + (dt_s * wi + half_ts2 * azi);
+        }
+        if let Some(q) = q_extra {
+            axpy(col, h2, &q.data.0[j]);
+        }
+        col[j] += h2 * q_diag[j];
+    }
+    // P⁺ = Y + Yᵀ.
+    for j in 0..N {
+        let (before, from_j) = cols.split_at_mut(j);
+        if let Some(col) = from_j.first_mut() {
+            for (i, earlier) in before.iter_mut().enumerate() {
+                let v = col[i] + earlier[j];
+                col[i] = v;
+                earlier[j] = v;
+            }
+            col[j] *= 2.0;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -266,6 +349,19 @@ mod tests {
         new_p
     }
 
+    /// [`propagate_covariance`] on a copy.
+    fn sparse_propagate(
+        p: &Cov,
+        a: &Cov,
+        q_diag: &Vector,
+        q_extra: Option<&Cov>,
+        dt_s: f64,
+    ) -> Cov {
+        let mut out = *p;
+        propagate_covariance(&mut out, a, q_diag, q_extra, dt_s);
+        out
+    }
+
     fn sparse_random(rng: &mut Rng, density: f64, scale: f64) -> Cov {
         Cov::from_fn(|_, _| {
             if rng.next() < 2.0 * density - 1.0 {
@@ -282,14 +378,19 @@ mod tests {
         for trial in 0..300 {
             let p = rng.spd(2.0);
             let a = sparse_random(&mut rng, [0.05, 0.3, 0.6, 1.0][trial % 4], 20.0);
-            // Diagonal Q (the helicopter model), or diagonal plus a dense PSD part (kinematic).
-            let mut q = Cov::from_diagonal(&Vector::from_fn(|_, _| 1.0 + rng.next()));
-            if trial % 2 == 1 {
-                let g = sparse_random(&mut rng, 0.3, 1.0);
-                q += g * g.transpose();
-            }
+            // Diagonal Q (the helicopter model), diagonal plus a dense PSD part (kinematic), or
+            // the whole Q as the dense part.
+            let q_diag = Vector::from_fn(|_, _| 1.0 + rng.next());
+            let g = sparse_random(&mut rng, 0.3, 1.0);
+            let extra = g * g.transpose();
+            let (fast_diag, fast_extra) = match trial % 3 {
+                0 => (q_diag, None),
+                1 => (q_diag, Some(extra)),
+                _ => (Vector::zeros(), Some(Cov::from_diagonal(&q_diag) + extra)),
+            };
+            let q = Cov::from_diagonal(&q_diag) + if trial % 3 == 0 { Cov::zeros() } else { extra };
             let dt = 1.0 / 75.0;
-            let fast = propagate_covariance(&p, &a, &q, dt);
+            let fast = sparse_propagate(&p, &a, &fast_diag, fast_extra.as_ref(), dt);
             let reference = dense_propagate(&p, &a, &q, dt);
             assert!(
                 rel(&fast, &reference) < 1e-12,
@@ -327,9 +428,10 @@ mod tests {
                     params: &params,
                 };
                 let (_, a, q_imu) = f_and_a(model, &hover_state(), &inputs, &noise);
-                let q = Cov::from_diagonal(&Vector::repeat(0.25)) + q_imu;
+                let q_diag = Vector::repeat(0.25);
+                let q = Cov::from_diagonal(&q_diag) + q_imu.unwrap_or_else(Cov::zeros);
                 let p = rng.spd(3.0);
-                let fast = propagate_covariance(&p, &a, &q, 1.0 / 75.0);
+                let fast = sparse_propagate(&p, &a, &q_diag, q_imu.as_ref(), 1.0 / 75.0);
                 let reference = dense_propagate(&p, &a, &q, 1.0 / 75.0);
                 assert!(
                     rel(&fast, &reference) < 1e-12,
@@ -408,7 +510,7 @@ mod tests {
                 let r = SMatrix::<f64, 3, 3>::identity() * sigma * sigma;
                 let nu = SVector::<f64, 3>::from_fn(|_, _| sigma * rng.next());
                 let (mut xf, mut xr) = (x.0, x.0);
-                let a = fuse(&mut xf, &mut pf, &nu, &c, &r, f64::INFINITY);
+                let a = fuse(&mut xf, &mut pf, &nu, &c, &r.diagonal(), f64::INFINITY);
                 let b = dense_fuse(&mut xr, &mut pr, &nu, &c, &r, f64::INFINITY);
                 assert!(matches!(
                     (a, b),

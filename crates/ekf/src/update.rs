@@ -13,41 +13,50 @@
 //! means the measurement and the estimate disagree more than their covariances allow — a glitch, a
 //! stuck sensor, or a diverging filter. It is rejected and counted, never fused.
 //!
-//! # Evaluating the Joseph form in O(N²M)
+//! # A vector measurement as scalar updates, each in O(N²)
 //!
-//! Written as products of 23×23 matrices the Joseph form costs four N³ products per update. It needs
-//! none: with P symmetric (so C P = (P Cᵀ)ᵀ) and S = C P Cᵀ + R,
+//! Every aid's R is diagonal (σ² I: its components' noises are independent), so the M components of
+//! a measurement can be fused one after the other as scalar measurements: with the same C (the
+//! Jacobian at the prior, **not relinearised** between components) and each component's innovation
+//! corrected for the state change of the components before it (νₘ − cₘ ΔX), the sequence is
+//! algebraically the vector update above — same X⁺, same P⁺ (the standard sequential-processing
+//! identity; tests: P to 2e-14 of the dense Joseph form on random SPD P, X⁺ and the NIS to 4e-11).
+//! The gate still sees the whole vector: S = C P Cᵀ + R is formed first (over C's non-zero columns),
+//! `νᵀ S⁻¹ ν` (from S = L D Lᵀ, whose dₘ are the components' s) compared with the M-degree quantile,
+//! and only then are the components fused.
+//!
+//! One scalar component (row c, noise r, P symmetric) is the Joseph form with K a column k:
 //!
 //! ```text
-//! (I − KC) P (I − KC)ᵀ + K R Kᵀ = P − K C P − P Cᵀ Kᵀ + K (C P Cᵀ + R) Kᵀ          (1)
-//!                               = Y − (Y Cᵀ) Kᵀ + (K R) Kᵀ,   Y = P − K (P Cᵀ)ᵀ    (2)
+//! p = P cᵀ,   s = c p + r,   k = p / s
+//! A  = (I − k c) P = P − k pᵀ                                 (rank 1)
+//! P⁺ = A (I − k c)ᵀ + r k kᵀ = A + (r k − A cᵀ) kᵀ                (rank 1)
 //! ```
 //!
-//! Both lines are identities — the same value, the same function of K — and both need only N×M
-//! products (M ≤ 3 here). P Cᵀ, C P Cᵀ and Y Cᵀ are summed over the columns of C that are not zero,
-//! found by scanning C once per update: the gyro has 3, the barometer 1, GPS position 3, the
-//! magnetometer the 4 quaternion columns, the accelerometer most.
+//! P cᵀ and A cᵀ are sums over the non-zero entries of c only (the gyro, barometer and GPS position
+//! have one per row, the magnetometer four, the accelerometer six in flight), so a component costs
+//! one pass over P's upper triangle (2 multiply-adds an entry) plus 2 nnz(c) N, instead of the 4 N³
+//! of the dense products.
 //!
-//! [`fuse`] evaluates (2), the factored form applied as two rank-M corrections, (I − KC) from the left
-//! and then (I − KC)ᵀ from the right, not the fully expanded (1). Numerically:
+//! Numerically this is the factored Joseph form, not the "expanded" P − K C P − P Cᵀ Kᵀ + K S Kᵀ:
 //!
-//! * Both keep the Joseph form's insensitivity to the gain: K is never replaced by its optimal value
-//!   inside the formula (as the short form (I − KC) P does), so a K off by δK (round-off in S⁻¹)
-//!   moves P⁺ by δK S δKᵀ only, second order.
-//! * (1) adds terms of the size of P that cancel down to P⁺; when a measurement is much more precise
-//!   than the prior, the rounding error (≈ ε‖P‖) exceeds the posterior variance in the measured
-//!   direction and P⁺ comes out indefinite. It is symmetric by construction but not positive
-//!   definite by construction: on the test below (prior 10⁶, noise 10⁻¹², 2000 updates) it failed.
-//! * (2) has the factored form's behaviour: the round-off left in Y by the first correction lies
-//!   in the rows the second correction multiplies by (I − KC)ᵀ, which removes it along the measured
-//!   direction, exactly as in the dense product X P Xᵀ. It passes the same test, and it equals the
-//!   dense factored form to ~1e-12 of ‖P‖ on random SPD P and sparse C (tests). Symmetry is restored by
-//!   averaging (P + Pᵀ)/2, as before.
+//! * K is never replaced by its optimal value inside the formula (as the short form (I − KC) P
+//!   does), so a K off by δK (round-off in s) moves P⁺ by δK s δKᵀ only, second order.
+//! * A cᵀ is computed from the rounded entries of A. In exact arithmetic A cᵀ = r k and the second
+//!   correction vanishes (P⁺ = A, the short form); in floating point d = r k − A cᵀ is the round-off
+//!   left in A along the measured direction, which the right factor (I − k c)ᵀ removes, as the dense
+//!   product (I − KC) P (I − KC)ᵀ does. The expanded
+//!   form, which adds terms of the size of P that cancel down to P⁺, failed the ill-conditioned test
+//!   below (prior 10⁶, noise 10⁻¹², 2000 updates: P⁺ indefinite); this form passes it.
 //!
-//! Positive definiteness is kept three ways: the Joseph form (a sum of two positive semi-definite
-//! terms, so round-off cannot make P indefinite as `(I − KC) P` can), explicit symmetrisation after
-//! every update, and bounds on the diagonal (a floor keeps every state correctable, a ceiling keeps an
-//! unobserved state from growing without limit).
+//! **Symmetry** is by construction: P⁺ is computed column by column from row 0 to the diagonal and
+//! the upper triangle mirrored onto the lower one (P is exactly symmetric between steps, so only its
+//! upper triangle and the columns of C are read); no averaging is needed.
+//! **Positive definiteness** is kept three ways: the Joseph form (a sum of two positive semi-definite
+//! terms, so round-off cannot make P indefinite as `(I − KC) P` can), a refused update when a
+//! component's s is not positive (or S is not positive definite), and bounds on the diagonal
+//! ([`bound_diagonal`]: a floor keeps every state correctable, a ceiling keeps an unobserved state
+//! from growing without limit).
 
 use nalgebra::{SMatrix, SVector};
 
@@ -72,102 +81,219 @@ pub enum Outcome {
         /// νᵀ S⁻¹ ν.
         nis: f64,
     },
-    /// Not fused because an input or the result was not finite, or S was not invertible.
+    /// Not fused because an input or the result was not finite, or S was not positive definite.
     Invalid,
 }
 
-/// Fuses one measurement with innovation `nu = Y − Ŷ`, Jacobian `c` and noise covariance `r` into
-/// (`x`, `p`), unless its normalised innovation squared exceeds `gate` (use `f64::INFINITY` for no gate).
-/// On anything but `Fused`, `x` and `p` are untouched.
+/// One row of C as its non-zero entries (column, value), in column order.
+struct SparseRow {
+    len: usize,
+    col: [usize; N],
+    val: [f64; N],
+}
+
+impl SparseRow {
+    fn new<const M: usize>(c: &SMatrix<f64, M, N>, m: usize) -> Self {
+        let mut row = Self {
+            len: 0,
+            col: [0; N],
+            val: [0.0; N],
+        };
+        for j in 0..N {
+            let v = c[(m, j)];
+            if v != 0.0 {
+                row.col[row.len] = j;
+                row.val[row.len] = v;
+                row.len += 1;
+            }
+        }
+        row
+    }
+
+    fn entries(&self) -> impl Iterator<Item = (usize, f64)> + '_ {
+        self.col[..self.len]
+            .iter()
+            .copied()
+            .zip(self.val[..self.len].iter().copied())
+    }
+
+    /// c · v.
+    fn dot(&self, v: &[f64]) -> f64 {
+        self.entries().map(|(j, c)| c * v[j]).sum()
+    }
+
+    /// P cᵀ: Σⱼ cⱼ P[:, j] (contiguous columns; P symmetric, so this is also c P).
+    fn times(&self, p: &Cov) -> [f64; N] {
+        let mut out = [0.0; N];
+        for (j, c) in self.entries() {
+            for (o, v) in out.iter_mut().zip(&p.data.0[j]) {
+                *o += c * v;
+            }
+        }
+        out
+    }
+}
+
+/// Fuses one measurement with innovation `nu = Y − Ŷ`, Jacobian `c` and diagonal noise covariance
+/// `diag(r)` into (`x`, `p`), unless its normalised innovation squared exceeds `gate` (use
+/// `f64::INFINITY` for no gate). `p` must be symmetric (only its upper triangle and the columns
+/// where `c` is not zero are read). The components are fused as sequential scalar updates
+/// (module documentation). On anything but `Fused`, `x` and `p` are untouched.
 pub fn fuse<const M: usize>(
     x: &mut Vector,
     p: &mut Cov,
     nu: &SVector<f64, M>,
     c: &SMatrix<f64, M, N>,
-    r: &SMatrix<f64, M, M>,
+    r: &SVector<f64, M>,
     gate: f64,
 ) -> Outcome {
-    if !(nu.iter().all(|v| v.is_finite())
-        && c.iter().all(|v| v.is_finite())
-        && r.iter().all(|v| v.is_finite()))
-    {
+    if !(all_finite(nu.as_slice()) && all_finite(c.as_slice()) && all_finite(r.as_slice())) {
         return Outcome::Invalid;
     }
-    // The columns of C that carry something: P Cᵀ, C P Cᵀ and Y Cᵀ need only those.
-    let mut cols = [0usize; N];
-    let mut nz = 0;
-    for j in 0..N {
-        if (0..M).any(|m| c[(m, j)] != 0.0) {
-            cols[nz] = j;
-            nz += 1;
-        }
-    }
-    let cols = &cols[..nz];
-    let times_ct = |a: &Cov| {
-        let mut out = SMatrix::<f64, N, M>::zeros();
-        for m in 0..M {
-            for &j in cols {
-                let cmj = c[(m, j)];
-                if cmj != 0.0 {
-                    for i in 0..N {
-                        out[(i, m)] += a[(i, j)] * cmj;
-                    }
-                }
-            }
-        }
-        out
-    };
-    let pct = times_ct(p);
-    let mut s = *r;
-    for m in 0..M {
-        for n in 0..M {
-            s[(m, n)] += cols.iter().map(|&j| c[(m, j)] * pct[(j, n)]).sum::<f64>();
-        }
-    }
-    let Some(s_inv) = s.try_inverse() else {
+    let rows: [SparseRow; M] = core::array::from_fn(|m| SparseRow::new(c, m));
+    // The gate on the whole vector: S = C P Cᵀ + R over C's non-zero columns.
+    let pct: [[f64; N]; M] = core::array::from_fn(|m| rows[m].times(p));
+    let s = SMatrix::<f64, M, M>::from_fn(|m, n| {
+        rows[m.max(n)].dot(&pct[m.min(n)]) + if m == n { r[m] } else { 0.0 }
+    });
+    let Some(nis) = normalised_innovation_squared(&s, nu) else {
         return Outcome::Invalid;
     };
-    let nis = (nu.transpose() * s_inv * nu)[(0, 0)];
-    if !nis.is_finite() || nis < 0.0 {
-        return Outcome::Invalid;
-    }
     if nis > gate {
         return Outcome::Gated { nis };
     }
-    let k = pct * s_inv;
-    let new_x = *x + k * nu;
-    // The Joseph form as two rank-M corrections (module documentation, (2)):
-    // Y = (I − KC) P = P − K (PCᵀ)ᵀ, then P⁺ = Y (I − KC)ᵀ + K R Kᵀ = Y − (Y Cᵀ) Kᵀ + (K R) Kᵀ.
-    let mut y = *p;
-    for j in 0..N {
-        for i in 0..N {
-            let mut d = 0.0;
-            for m in 0..M {
-                d += k[(i, m)] * pct[(j, m)];
+    // In place, with a copy to restore if a component or the result turns out unusable.
+    let (x0, p0) = (*x, *p);
+    if sequential(x, p, &x0, &rows, &pct[0], nu, r) {
+        Outcome::Fused { nis }
+    } else {
+        *x = x0;
+        *p = p0;
+        Outcome::Invalid
+    }
+}
+
+/// The components one by one into (`x`, `p`), with the same C (not relinearised); `x0` is the prior
+/// state, `pc0` = P c₀ᵀ. False if a component's s is not positive or the result not finite.
+fn sequential<const M: usize>(
+    x: &mut Vector,
+    p: &mut Cov,
+    x0: &Vector,
+    rows: &[SparseRow; M],
+    pc0: &[f64; N],
+    nu: &SVector<f64, M>,
+    r: &SVector<f64, M>,
+) -> bool {
+    for (m, row) in rows.iter().enumerate() {
+        let pc = if m == 0 { *pc0 } else { row.times(p) };
+        let s = row.dot(&pc) + r[m];
+        if !(s > 0.0 && s.is_finite()) {
+            return false;
+        }
+        // Innovation of this component against the state the components before it moved.
+        let moved: f64 = row.entries().map(|(j, c)| c * (x[j] - x0[j])).sum();
+        let nu_m = nu[m] - moved;
+        let k: [f64; N] = core::array::from_fn(|i| pc[i] / s);
+        for (xi, ki) in x.iter_mut().zip(&k) {
+            *xi += ki * nu_m;
+        }
+        joseph_scalar(p, row, &pc, &k, r[m]);
+    }
+    all_finite(x.as_slice()) && all_finite(p.as_slice())
+}
+
+/// νᵀ S⁻¹ ν through S = L D Lᵀ (L unit lower triangular): Σ yₘ²/dₘ with L y = ν — the innovations
+/// and variances the sequential updates see, in exact arithmetic. `None` unless every dₘ is positive
+/// (S positive definite) and the result finite.
+fn normalised_innovation_squared<const M: usize>(
+    s: &SMatrix<f64, M, M>,
+    nu: &SVector<f64, M>,
+) -> Option<f64> {
+    let mut l = SMatrix::<f64, M, M>::identity();
+    let mut d = [0.0; M];
+    for m in 0..M {
+        for i in m..M {
+            let mut v = s[(i, m)];
+            for k in 0..m {
+                v -= l[(i, k)] * l[(m, k)] * d[k];
             }
-            y[(i, j)] -= d;
+            if i == m {
+                d[m] = v;
+            } else {
+                l[(i, m)] = v / d[m];
+            }
+        }
+        if d[m].is_nan() || d[m] <= 0.0 {
+            return None;
         }
     }
-    let yct = times_ct(&y);
-    let kr = k * r;
-    let mut new_p = y;
-    for j in 0..N {
-        for i in 0..N {
-            let (mut d, mut e) = (0.0, 0.0);
-            for m in 0..M {
-                d += yct[(i, m)] * k[(j, m)];
-                e += kr[(i, m)] * k[(j, m)];
-            }
-            new_p[(i, j)] = (y[(i, j)] - d) + e;
+    let mut nis = 0.0;
+    let mut y = [0.0; M];
+    for m in 0..M {
+        let mut v = nu[m];
+        for k in 0..m {
+            v -= l[(m, k)] * y[k];
+        }
+        y[m] = v;
+        nis += v * v / d[m];
+    }
+    nis.is_finite().then_some(nis)
+}
+
+/// The scalar Joseph form in place (module documentation): A = P − k pcᵀ, then
+/// P⁺ = A − (A cᵀ) kᵀ + r k kᵀ = A + (r k − A cᵀ) kᵀ; column by column, the rows from 0 to the
+/// diagonal, then the upper triangle is mirrored onto the lower one.
+///
+/// In exact arithmetic A cᵀ = r k (so the second correction vanishes: P⁺ = A, the short form);
+/// d = r k − A cᵀ, computed from the rounded entries of A, is the round-off that the Joseph form's
+/// right factor (I − k c)ᵀ removes.
+fn joseph_scalar(p: &mut Cov, row: &SparseRow, pc: &[f64; N], k: &[f64; N], r: f64) {
+    let cols = &mut p.data.0;
+    // d = r k − A cᵀ, A cᵀ from the rounded entries of A in C's columns.
+    let mut ac = [0.0; N];
+    for (j, c) in row.entries() {
+        let pcj = pc[j];
+        for ((a, v), ki) in ac.iter_mut().zip(&cols[j]).zip(k) {
+            *a += c * (v - ki * pcj);
         }
     }
-    symmetrize(&mut new_p);
-    if !(new_x.iter().all(|v| v.is_finite()) && new_p.iter().all(|v| v.is_finite())) {
-        return Outcome::Invalid;
+    let d: [f64; N] = core::array::from_fn(|i| r * k[i] - ac[i]);
+    for (j, col) in cols.iter_mut().enumerate() {
+        let (pcj, kj) = (pc[j], k[j]);
+        let l = j + 1;
+        for ((v, ki), di) in col[..l].iter_mut().zip(&k[..l]).zip(&d[..l]) {
+            *v = (*v - ki * pcj) + di * kj;
+        }
     }
-    *x = new_x;
-    *p = new_p;
-    Outcome::Fused { nis }
+    mirror_upper(cols);
+}
+
+/// Copies the upper triangle of a matrix stored as columns onto its lower triangle.
+fn mirror_upper(cols: &mut [[f64; N]; N]) {
+    for j in 1..N {
+        let (before, from_j) = cols.split_at_mut(j);
+        if let Some(col) = from_j.first() {
+            for (i, earlier) in before.iter_mut().enumerate() {
+                earlier[j] = col[i];
+            }
+        }
+    }
+}
+
+/// Whether every value is finite (v · 0 is 0 for a finite v and NaN otherwise; four lanes).
+pub fn all_finite(v: &[f64]) -> bool {
+    let mut acc = [0.0f64; 4];
+    let chunks = v.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, x) in acc.iter_mut().zip(c) {
+            *a += x * 0.0;
+        }
+    }
+    for x in rest {
+        acc[0] += x * 0.0;
+    }
+    acc.iter().sum::<f64>() == 0.0
 }
 
 /// P ← (P + Pᵀ)/2.
@@ -213,53 +339,44 @@ pub fn bound_diagonal(p: &mut Cov, min: &Vector, max: &Vector) {
 /// q/|q|, so nothing observes |q|, and process noise on the four components would grow its variance
 /// without bound (a filter that looks ever less sure of its attitude while it is not). After each
 /// prediction and update the quaternion is renormalised and P is projected onto the tangent space:
-/// P ← T P Tᵀ with T the identity except (I₄ − q qᵀ) on the quaternion block.
+/// P ← T P Tᵀ with T the identity except B = I₄ − u uᵀ on the quaternion block (u = q/|q|).
+///
+/// With P symmetric and w = P[:, q] u (a column, four axpys), T P Tᵀ changes the quaternion's rows
+/// and columns only: P[q, j] − u wⱼ outside the block (mirrored into the columns), and
+/// P_qq − u w_qᵀ − w_q uᵀ + (uᵀ w_q) u uᵀ on it (its upper triangle, mirrored) — about 12 N operations
+/// instead of two N³ products.
 pub fn project_unit_quaternion(p: &mut Cov, q0: usize, q: &[f64; 4]) {
     let n = (q.iter().map(|v| v * v).sum::<f64>()).sqrt();
-    if !(n > 0.0 && n.is_finite()) {
+    if !(n > 0.0 && n.is_finite()) || q0 + 4 > N {
         return;
     }
     let u = q.map(|v| v / n);
-    // T = I except B = I₄ − u uᵀ on the quaternion block, so T P Tᵀ changes only the quaternion's
-    // rows (B P_q·) and columns (P_·q Bᵀ), and its own block twice (B P_qq Bᵀ): 4×23 products
-    // instead of two 23×23×23.
-    let b: [[f64; 4]; 4] = core::array::from_fn(|i| {
-        core::array::from_fn(|j| f64::from(u8::from(i == j)) - u[i] * u[j])
-    });
-    let mut rows = [[0.0; N]; 4]; // B P_q·
-    for (i, row) in rows.iter_mut().enumerate() {
-        for (k, bik) in b[i].iter().enumerate() {
-            for (j, v) in row.iter_mut().enumerate() {
-                *v += bik * p[(q0 + k, j)];
+    let mut w = [0.0; N]; // P[:, q] u
+    {
+        let ps = p.as_slice();
+        for (k, uk) in u.iter().enumerate() {
+            let col = &ps[(q0 + k) * N..(q0 + k + 1) * N];
+            for (wi, v) in w.iter_mut().zip(col) {
+                *wi += uk * v;
             }
         }
     }
-    let mut cols = [[0.0; N]; 4]; // (P_·q Bᵀ)ᵀ
-    for (j, col) in cols.iter_mut().enumerate() {
-        for (k, bjk) in b[j].iter().enumerate() {
-            for (i, v) in col.iter_mut().enumerate() {
-                *v += p[(i, q0 + k)] * bjk;
-            }
+    let alpha: f64 = (0..4).map(|k| u[k] * w[q0 + k]).sum();
+    for j in (0..N).filter(|j| !(q0..q0 + 4).contains(j)) {
+        for (i, ui) in u.iter().enumerate() {
+            let v = p[(q0 + i, j)] - ui * w[j];
+            p[(q0 + i, j)] = v;
+            p[(j, q0 + i)] = v;
         }
     }
-    let mut block = [[0.0; 4]; 4]; // B P_qq Bᵀ
-    for (i, brow) in block.iter_mut().enumerate() {
-        for (j, v) in brow.iter_mut().enumerate() {
-            *v = (0..4).map(|k| rows[i][q0 + k] * b[j][k]).sum();
+    for j in 0..4 {
+        for i in 0..=j {
+            let v =
+                ((p[(q0 + i, q0 + j)] - u[i] * w[q0 + j]) - w[q0 + i] * u[j]) + alpha * u[i] * u[j];
+            p[(q0 + i, q0 + j)] = v;
+            p[(q0 + j, q0 + i)] = v;
         }
     }
-    for i in 0..4 {
-        for j in 0..N {
-            p[(q0 + i, j)] = rows[i][j];
-            p[(j, q0 + i)] = cols[i][j];
-        }
-    }
-    for (i, brow) in block.iter().enumerate() {
-        for (j, v) in brow.iter().enumerate() {
-            p[(q0 + i, q0 + j)] = *v;
-        }
-    }
-    symmetrize(p);
 }
 
 /// Upper χ² quantiles used as innovation gates, by degrees of freedom 1..6 and probability.
@@ -285,7 +402,7 @@ pub fn chi2_quantile(dof: usize, probability: f64) -> f64 {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use nalgebra::{Matrix1, Vector1};
+    use nalgebra::Vector1;
 
     /// A small deterministic generator (xorshift64*), uniform in [-1, 1).
     pub(crate) struct Rng(pub u64);
@@ -369,18 +486,128 @@ pub(crate) mod tests {
         c
     }
 
-    /// The largest relative difference (P, x, NIS) of the fast and dense updates on a random case.
-    fn compare_fuse<const M: usize>(rng: &mut Rng, cols: &[usize]) -> f64 {
+    /// The previous production update, kept as a reference: the vector Joseph form with S⁻¹
+    /// explicit, evaluated as two rank-M corrections Y = P − K (P Cᵀ)ᵀ, P⁺ = Y − (Y Cᵀ) Kᵀ + (K R) Kᵀ
+    /// over C's non-zero columns (any R).
+    pub(crate) fn vector_fuse<const M: usize>(
+        x: &mut Vector,
+        p: &mut Cov,
+        nu: &SVector<f64, M>,
+        c: &SMatrix<f64, M, N>,
+        r: &SMatrix<f64, M, M>,
+        gate: f64,
+    ) -> Outcome {
+        if !(nu.iter().all(|v| v.is_finite())
+            && c.iter().all(|v| v.is_finite())
+            && r.iter().all(|v| v.is_finite()))
+        {
+            return Outcome::Invalid;
+        }
+        // The columns of C that carry something: P Cᵀ, C P Cᵀ and Y Cᵀ need only those.
+        let mut cols = [0usize; N];
+        let mut nz = 0;
+        for j in 0..N {
+            if (0..M).any(|m| c[(m, j)] != 0.0) {
+                cols[nz] = j;
+                nz += 1;
+            }
+        }
+        let cols = &cols[..nz];
+        let times_ct = |a: &Cov| {
+            let mut out = SMatrix::<f64, N, M>::zeros();
+            for m in 0..M {
+                for &j in cols {
+                    let cmj = c[(m, j)];
+                    if cmj != 0.0 {
+                        for i in 0..N {
+                            out[(i, m)] += a[(i, j)] * cmj;
+                        }
+                    }
+                }
+            }
+            out
+        };
+        let pct = times_ct(p);
+        let mut s = *r;
+        for m in 0..M {
+            for n in 0..M {
+                s[(m, n)] += cols.iter().map(|&j| c[(m, j)] * pct[(j, n)]).sum::<f64>();
+            }
+        }
+        let Some(s_inv) = s.try_inverse() else {
+            return Outcome::Invalid;
+        };
+        let nis = (nu.transpose() * s_inv * nu)[(0, 0)];
+        if !nis.is_finite() || nis < 0.0 {
+            return Outcome::Invalid;
+        }
+        if nis > gate {
+            return Outcome::Gated { nis };
+        }
+        let k = pct * s_inv;
+        let new_x = *x + k * nu;
+        // The Joseph form as two rank-M corrections (module documentation, (2)):
+        // Y = (I − KC) P = P − K (PCᵀ)ᵀ, then P⁺ = Y (I − KC)ᵀ + K R Kᵀ = Y − (Y Cᵀ) Kᵀ + (K R) Kᵀ.
+        let mut y = *p;
+        for j in 0..N {
+            for i in 0..N {
+                let mut d = 0.0;
+                for m in 0..M {
+                    d += k[(i, m)] * pct[(j, m)];
+                }
+                y[(i, j)] -= d;
+            }
+        }
+        let yct = times_ct(&y);
+        let kr = k * r;
+        let mut new_p = y;
+        for j in 0..N {
+            for i in 0..N {
+                let (mut d, mut e) = (0.0, 0.0);
+                for m in 0..M {
+                    d += yct[(i, m)] * k[(j, m)];
+                    e += kr[(i, m)] * k[(j, m)];
+                }
+                new_p[(i, j)] = (y[(i, j)] - d) + e;
+            }
+        }
+        symmetrize(&mut new_p);
+        if !(new_x.iter().all(|v| v.is_finite()) && new_p.iter().all(|v| v.is_finite())) {
+            return Outcome::Invalid;
+        }
+        *x = new_x;
+        *p = new_p;
+        Outcome::Fused { nis }
+    }
+
+    /// A random case: SPD P (scales over ±2 decades), C with non-zeros in `cols`, diagonal R
+    /// (±2 decades), innovation and state.
+    #[allow(clippy::type_complexity)]
+    fn random_case<const M: usize>(
+        rng: &mut Rng,
+        cols: &[usize],
+    ) -> (
+        Cov,
+        SMatrix<f64, M, N>,
+        SVector<f64, M>,
+        SVector<f64, M>,
+        Vector,
+    ) {
         let p0 = rng.spd(2.0);
         let c = random_c::<M>(rng, cols);
-        let r = SMatrix::<f64, M, M>::from_diagonal(&SVector::from_fn(|_, _| {
-            10f64.powf(2.0 * rng.next())
-        }));
+        let r = SVector::<f64, M>::from_fn(|_, _| 10f64.powf(2.0 * rng.next()));
         let nu = SVector::<f64, M>::from_fn(|_, _| rng.next());
         let x0 = Vector::from_fn(|_, _| rng.next());
+        (p0, c, r, nu, x0)
+    }
+
+    /// The largest relative difference (P, x, NIS) of the rank-M and dense updates on a random case.
+    fn compare_fuse<const M: usize>(rng: &mut Rng, cols: &[usize]) -> f64 {
+        let (p0, c, r, nu, x0) = random_case::<M>(rng, cols);
+        let r = SMatrix::<f64, M, M>::from_diagonal(&r);
         let (mut x_fast, mut p_fast) = (x0, p0);
         let (mut x_ref, mut p_ref) = (x0, p0);
-        let fast = fuse(&mut x_fast, &mut p_fast, &nu, &c, &r, f64::INFINITY);
+        let fast = vector_fuse(&mut x_fast, &mut p_fast, &nu, &c, &r, f64::INFINITY);
         let reference = dense_fuse(&mut x_ref, &mut p_ref, &nu, &c, &r, f64::INFINITY);
         let (Outcome::Fused { nis: a }, Outcome::Fused { nis: b }) = (fast, reference) else {
             panic!("{fast:?} {reference:?}");
@@ -405,6 +632,72 @@ pub(crate) mod tests {
                 .max(compare_fuse::<3>(&mut rng, &cols));
         }
         assert!(worst < 1e-12, "{worst:e}");
+    }
+
+    /// The dense Joseph form with S solved accurately (the explicit S⁻¹ of [`dense_fuse`], then two
+    /// steps of iterative refinement for S⁻¹ ν): x⁺ and νᵀ S⁻¹ ν without the explicit inverse's
+    /// error, which reaches 1e-8 on the ill-conditioned cases (cond S ≈ 1e8) of the random set.
+    fn refined_dense_fuse<const M: usize>(
+        x: &mut Vector,
+        p: &mut Cov,
+        nu: &SVector<f64, M>,
+        c: &SMatrix<f64, M, N>,
+        r: &SMatrix<f64, M, M>,
+    ) -> f64 {
+        let (x0, p0) = (*x, *p);
+        dense_fuse(x, p, nu, c, r, f64::INFINITY);
+        let pct = p0 * c.transpose();
+        let s = c * pct + r;
+        let s_inv = s.try_inverse().expect("S invertible");
+        let mut y = s_inv * nu;
+        for _ in 0..2 {
+            y += s_inv * (nu - s * y);
+        }
+        *x = x0 + pct * y;
+        nu.dot(&y)
+    }
+
+    /// The sequential scalar updates (the filter's [`fuse`]) against the dense Joseph form and the
+    /// previous rank-M update, for diagonal R, on the same random cases as above: P to 1e-12 of its
+    /// size (observed 2e-14), x⁺ and the NIS to 1e-9 relative (observed 4e-11) against the
+    /// accurately solved dense form.
+    #[test]
+    fn the_sequential_scalar_updates_equal_the_dense_joseph_form_for_diagonal_r() {
+        let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+        let (mut worst_p, mut worst_x): (f64, f64) = (0.0, 0.0);
+        fn one<const M: usize>(rng: &mut Rng, cols: &[usize]) -> (f64, f64) {
+            let (p0, c, r, nu, x0) = random_case::<M>(rng, cols);
+            let r_matrix = SMatrix::<f64, M, M>::from_diagonal(&r);
+            let (mut x_seq, mut p_seq) = (x0, p0);
+            let (mut x_ref, mut p_ref) = (x0, p0);
+            let (mut x_vec, mut p_vec) = (x0, p0);
+            let Outcome::Fused { nis } = fuse(&mut x_seq, &mut p_seq, &nu, &c, &r, f64::INFINITY)
+            else {
+                panic!("not fused");
+            };
+            let nis_ref = refined_dense_fuse(&mut x_ref, &mut p_ref, &nu, &c, &r_matrix);
+            vector_fuse(&mut x_vec, &mut p_vec, &nu, &c, &r_matrix, f64::INFINITY);
+            assert_eq!(p_seq, p_seq.transpose(), "symmetric by construction");
+            let dx = (x_seq - x_ref).abs().max() / (x_ref - x0).abs().max().max(1e-300);
+            let dp = rel(&p_seq, &p_ref).max(rel(&p_seq, &p_vec));
+            (dp, dx.max((nis - nis_ref).abs() / nis_ref))
+        }
+        for trial in 0..300 {
+            let n = [1, 3, 4, 12, 20, 23][trial % 6];
+            let start = trial % (N - n + 1);
+            let cols: Vec<usize> = (start..start + n).collect();
+            for (p, x) in [
+                one::<1>(&mut rng, &cols),
+                one::<2>(&mut rng, &cols),
+                one::<3>(&mut rng, &cols),
+            ] {
+                worst_p = worst_p.max(p);
+                worst_x = worst_x.max(x);
+            }
+        }
+        println!("sequential vs dense: P {worst_p:e}, x and NIS {worst_x:e}");
+        assert!(worst_p < 1e-12, "P: {worst_p:e}");
+        assert!(worst_x < 1e-9, "x, NIS: {worst_x:e}");
     }
 
     #[test]
@@ -441,7 +734,7 @@ pub(crate) mod tests {
             &mut p,
             &Vector1::new(2.0),
             &scalar_c(3),
-            &Matrix1::new(1.0),
+            &Vector1::new(1.0),
             f64::INFINITY,
         );
         assert_eq!(out, Outcome::Fused { nis: 0.8 });
@@ -461,7 +754,7 @@ pub(crate) mod tests {
             &mut p,
             &Vector1::new(1.0),
             &scalar_c(0),
-            &Matrix1::new(1.0),
+            &Vector1::new(1.0),
             f64::INFINITY,
         );
         assert!(
@@ -481,7 +774,7 @@ pub(crate) mod tests {
             &mut p,
             &Vector1::new(10.0),
             &scalar_c(0),
-            &Matrix1::new(1.0),
+            &Vector1::new(1.0),
             chi2_quantile(1, 0.999),
         );
         assert_eq!(out, Outcome::Gated { nis: 50.0 });
@@ -498,7 +791,7 @@ pub(crate) mod tests {
                 &mut p,
                 &Vector1::new(f64::NAN),
                 &scalar_c(0),
-                &Matrix1::new(1.0),
+                &Vector1::new(1.0),
                 1e9
             ),
             Outcome::Invalid
@@ -509,7 +802,7 @@ pub(crate) mod tests {
                 &mut p,
                 &Vector1::new(1.0),
                 &scalar_c(0),
-                &Matrix1::new(f64::INFINITY),
+                &Vector1::new(f64::INFINITY),
                 1e9
             ),
             Outcome::Invalid
@@ -532,7 +825,7 @@ pub(crate) mod tests {
                 &mut p,
                 &Vector1::new(0.0),
                 &c,
-                &Matrix1::new(1e-12),
+                &Vector1::new(1e-12),
                 f64::INFINITY,
             );
         }
@@ -554,7 +847,7 @@ pub(crate) mod tests {
             let start = (k * 5) % (N - n + 1);
             let cols: Vec<usize> = (start..start + n).collect();
             let c = random_c::<3>(&mut rng, &cols);
-            let r = SMatrix::<f64, 3, 3>::identity() * 10f64.powf(-6.0 + 3.0 * rng.next());
+            let r = SVector::<f64, 3>::repeat(10f64.powf(-6.0 + 3.0 * rng.next()));
             let nu = SVector::<f64, 3>::from_fn(|_, _| 1e-3 * rng.next());
             if matches!(
                 fuse(&mut x, &mut p, &nu, &c, &r, f64::INFINITY),
@@ -592,6 +885,21 @@ pub(crate) mod tests {
         // The three tangent directions keep theirs, and the other states are untouched.
         assert!((block.trace() - 0.03).abs() < 1e-12);
         assert_eq!(p[(0, 0)], 0.01);
+    }
+
+    #[test]
+    fn all_finite_finds_any_nan_or_infinity() {
+        let mut v = [1.0, -2.0, 0.0, -0.0, 1e308, f64::MIN_POSITIVE, 3.0];
+        assert!(all_finite(&v));
+        assert!(all_finite(&[]));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for i in 0..v.len() {
+                let keep = v[i];
+                v[i] = bad;
+                assert!(!all_finite(&v), "{bad} at {i}");
+                v[i] = keep;
+            }
+        }
     }
 
     #[test]
