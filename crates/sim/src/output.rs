@@ -4,6 +4,9 @@ use serde_json::{json, Map, Value};
 
 use crate::flight::{FlightOptions, FlightResult};
 
+/// The hover deviation counts from this time on, s: 10 s after the hand-over to the autopilot.
+pub const HOVER_SETTLE_S: f64 = crate::scenario::ENGAGE_S + 10.0;
+
 /// Percentile of `values` (nearest rank); NaN when empty.
 fn percentile(values: &[f64], p: f64) -> f64 {
     if values.is_empty() {
@@ -24,7 +27,7 @@ pub fn finish(
     result: &FlightResult,
 ) -> Result<String, heli_report::ReportError> {
     let dir = &opts.out_dir;
-    let metrics = heli_report::metrics(dir, 10.0, result.hover_point)?;
+    let metrics = heli_report::metrics(dir, HOVER_SETTLE_S, result.hover_point)?;
     let abs: Vec<f64> = result
         .timing
         .timestamp_error_us
@@ -68,7 +71,7 @@ pub fn finish(
     let peer = match opts.peer_px4 {
         true => {
             let options = heli_report::MetricsOptions {
-                hover_settle_s: 10.0,
+                hover_settle_s: HOVER_SETTLE_S,
                 hover_point: result.hover_point,
                 ..heli_report::MetricsOptions::default()
             };

@@ -3,12 +3,21 @@
 //! | name | who flies | what happens |
 //! |---|---|---|
 //! | `hover` | the daemon (LQR) | take-off from the origin to the configured hover point, hold it in a 20 km/h gusty wind |
-//! | `forward` | a pilot (manual mode) | take-off, forward flight north at 8 m/s for 40 s, back, hover |
-//! | `gps-degraded` | the daemon | as `hover`, the GPS thinned to 0.1 Hz after 30 s (the paper's test) |
-//! | `gyro-failure` | the daemon | as `hover`, the three gyro channels read 0 from 60 s |
-//! | `baro-failure` | the daemon | as `hover`, the barometer's words stuck from 60 s |
+//! | `forward` | a pilot (manual mode) | take-off, forward flight north at 8 m/s with a 5 m climb and descent, deceleration, hover |
+//! | `gps-degraded` | a pilot | as `forward`, the GPS thinned to 0.1 Hz from 30 s (the paper's test) |
+//! | `gyro-failure` | a pilot | as `forward`, the three gyro channels read 0 from 60 s (in the cruise) |
+//! | `baro-failure` | a pilot | as `forward`, the barometer's words stuck from 60 s |
 //! | `takeoff-landing` | a pilot | on the gear, climb to 3 m (through ground effect), hover, land, idle |
 //!
+//! Every flight starts with [`ENGAGE_S`] on the skids, everything powered and the filters running (as
+//! before any real flight: every estimator initialises and aligns there; PX4's EKF2 needs several
+//! seconds, and 10 s of good GPS before it uses it); then the pilot takes off, or flips the mode
+//! switch to autonomous.
+//!
+//! The sensor-failure scenarios are the paper's experiments (§5.3.1), which degrade the sensors of a
+//! flight and compare the estimates: a pilot flies them (the forward flight: take-off, acceleration,
+//! cruise at 8 m/s, deceleration, hover), so the flight does not depend on the estimate and every
+//! estimator — both process models, PX4's EKF2 — is judged on the same flight.
 //! The manual scenarios' pilot is a *skilled pilot model*: an LQR hover controller on the **true**
 //! state (with the nominal parameters — a pilot knows the airframe no better than the filter) that
 //! tracks a moving target; its stick widths go to the MCU as the captured pilot PWM, the mode switch
@@ -21,7 +30,7 @@ use nalgebra::Vector3;
 
 use crate::sensors::discrete::Pilot;
 use crate::sensors::{
-    BaroFailure, BaroFailureMode, GyroFailure, GyroFailureMode, SensorsConfig, Window,
+    BaroFailure, BaroFailureMode, GpsThinning, GyroFailure, GyroFailureMode, SensorsConfig, Window,
 };
 use crate::truth::{Initial, Truth, TruthConfig};
 
@@ -110,19 +119,28 @@ impl Scenario {
         };
         let mut sensors = SensorsConfig::default();
         let hover = [0.0, 0.0, -3.0];
-        let daemon_flies = |sensors: SensorsConfig| Setup {
+        let pilot_flies = |sensors: SensorsConfig, path: Path| Setup {
             truth,
             sensors,
-            pilot: Some(Box::new(ConstantPilot {
-                widths: trim_widths(MODE_AUTONOMOUS_US),
-            })),
-            hover_point: Some(hover),
+            pilot: SkilledPilot::new(path).map(|p| Box::new(p) as Box<dyn Pilot>),
+            hover_point: None,
         };
         match self {
-            Scenario::Hover => daemon_flies(sensors),
+            Scenario::Hover => Setup {
+                truth,
+                sensors,
+                pilot: Some(Box::new(ConstantPilot {
+                    widths: trim_widths(MODE_AUTONOMOUS_US),
+                    engage_s: ENGAGE_S,
+                })),
+                hover_point: Some(hover),
+            },
             Scenario::GpsDegraded => {
-                sensors.gps.period_s = 10.0;
-                daemon_flies(sensors)
+                sensors.gps.thinning = Some(GpsThinning {
+                    from_s: 30.0,
+                    period_s: 10.0,
+                });
+                pilot_flies(sensors, forward_path)
             }
             Scenario::GyroFailure => {
                 sensors.imu.gyro_failures.push(GyroFailure {
@@ -133,7 +151,7 @@ impl Scenario {
                     axes: [true; 3],
                     mode: GyroFailureMode::Zero,
                 });
-                daemon_flies(sensors)
+                pilot_flies(sensors, forward_path)
             }
             Scenario::BaroFailure => {
                 sensors.baro.failures.push(BaroFailure {
@@ -143,33 +161,35 @@ impl Scenario {
                     },
                     mode: BaroFailureMode::Stuck,
                 });
-                daemon_flies(sensors)
+                pilot_flies(sensors, forward_path)
             }
-            Scenario::Forward => Setup {
-                truth,
-                sensors,
-                pilot: SkilledPilot::new(forward_path).map(|p| Box::new(p) as Box<dyn Pilot>),
-                hover_point: None,
-            },
-            Scenario::TakeoffLanding => Setup {
-                truth,
-                sensors,
-                pilot: SkilledPilot::new(takeoff_landing_path)
-                    .map(|p| Box::new(p) as Box<dyn Pilot>),
-                hover_point: None,
-            },
+            Scenario::Forward => pilot_flies(sensors, forward_path),
+            Scenario::TakeoffLanding => pilot_flies(sensors, takeoff_landing_path),
         }
     }
 }
 
-/// Sticks at the nominal neutral widths and a fixed mode switch.
+/// Time on the skids before the flight, s: the pilot takes off, or hands over to the autopilot, then.
+pub const ENGAGE_S: f64 = 12.0;
+
+/// Where the pilot keeps the helicopter before [`ENGAGE_S`]: 0.3 m below the gear, i.e. collective
+/// down, on the ground.
+const ON_THE_GEAR_D_M: f64 = 0.3;
+
+/// Sticks at the nominal neutral widths (collective at its zero: no lift); the mode switch at manual
+/// until `engage_s`, then at `widths`' mode.
 struct ConstantPilot {
     widths: [u16; 6],
+    engage_s: f64,
 }
 
 impl Pilot for ConstantPilot {
-    fn widths_us(&mut self, _t_s: f64, _truth: &Truth) -> [u16; 6] {
-        self.widths
+    fn widths_us(&mut self, t_s: f64, _truth: &Truth) -> [u16; 6] {
+        let mut w = self.widths;
+        if t_s < self.engage_s {
+            w[5] = MODE_MANUAL_US;
+        }
+        w
     }
 }
 
@@ -188,9 +208,18 @@ fn trim_widths(mode_us: u16) -> [u16; 6] {
 /// Target of the pilot at time t: (NED position, NED velocity, land-and-idle).
 type Path = fn(f64) -> (Vector3<f64>, Vector3<f64>, bool);
 
-fn forward_path(t: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
-    // 0-20 s: take-off and hover 5 m up; 20-36 s: accelerate north at 0.5 m/s² to 8 m/s; 36-60 s:
-    // cruise; 60-76 s: decelerate; then hover there. A pilot does not step the speed.
+fn forward_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
+    if t_s < ENGAGE_S {
+        return (
+            Vector3::new(0.0, 0.0, ON_THE_GEAR_D_M),
+            Vector3::zeros(),
+            true,
+        );
+    }
+    // From the take-off: 0-20 s: take-off and hover 5 m up; 20-36 s: accelerate north at 0.5 m/s²
+    // to 8 m/s; 36-60 s: cruise; 60-76 s: decelerate; then hover there. A pilot does not step the
+    // speed. (From the start of the flight: 12 s later.)
+    let t = t_s - ENGAGE_S;
     let (accel, cruise) = (0.5, 8.0);
     let ramp = cruise / accel; // 16 s
     let (t1, t2, t3) = (20.0, 20.0 + ramp, 60.0);
@@ -211,27 +240,38 @@ fn forward_path(t: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
     } else {
         (accel * ramp * ramp + cruise * (t3 - t2), 0.0)
     };
-    (
-        Vector3::new(n, 0.0, -5.0),
-        Vector3::new(vn, 0.0, 0.0),
-        false,
-    )
+    // Height: 5 m, climbing at 0.5 m/s to 10 m over 50-60 s (in the cruise, after the failures of
+    // the sensor-failure scenarios: a stuck barometer shows), down again over 80-90 s.
+    let (d, vd) = if t < 50.0 {
+        (-5.0, 0.0)
+    } else if t < 60.0 {
+        (-5.0 - 0.5 * (t - 50.0), -0.5)
+    } else if t < 80.0 {
+        (-10.0, 0.0)
+    } else if t < 90.0 {
+        (-10.0 + 0.5 * (t - 80.0), 0.5)
+    } else {
+        (-5.0, 0.0)
+    };
+    (Vector3::new(n, 0.0, d), Vector3::new(vn, 0.0, vd), false)
 }
 
-fn takeoff_landing_path(t: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
-    // 0-5 s on the gear; climb at 0.5 m/s to 3 m; hover until 50 s; descend at 0.3 m/s; idle.
-    let z = if t < 5.0 {
-        0.3
-    } else if t < 11.0 {
-        -0.5 * (t - 5.0)
-    } else if t < 50.0 {
+fn takeoff_landing_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
+    // On the gear until ENGAGE_S; climb at 0.5 m/s to 3 m; hover 39 s; descend at 0.3 m/s; idle.
+    let (t0, t_land) = (ENGAGE_S, ENGAGE_S + 45.0);
+    let gear = ON_THE_GEAR_D_M;
+    let z = if t_s < t0 {
+        gear
+    } else if t_s < t0 + 6.0 {
+        -0.5 * (t_s - t0)
+    } else if t_s < t_land {
         -3.0
     } else {
-        (-3.0 + 0.3 * (t - 50.0)).min(0.3)
+        (-3.0 + 0.3 * (t_s - t_land)).min(gear)
     };
-    let vz = if (5.0..11.0).contains(&t) {
+    let vz = if (t0..t0 + 6.0).contains(&t_s) {
         -0.5
-    } else if t >= 50.0 && z < 0.3 {
+    } else if t_s >= t_land && z < gear {
         0.3
     } else {
         0.0
@@ -239,7 +279,7 @@ fn takeoff_landing_path(t: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
     (
         Vector3::new(0.0, 0.0, z),
         Vector3::new(0.0, 0.0, vz),
-        t > 5.0 && z >= 0.29 && t > 50.0,
+        t_s < t0 || (t_s > t_land && z >= gear - 0.01),
     )
 }
 

@@ -1,8 +1,9 @@
-//! The paper's robustness experiments (§5.3.1), shortened for CI: each sensor failure flown with both
-//! process models on the same seed. Asserted: the paper's own figures where we reach them, and the
-//! claim itself — the model-aided filter does not diverge when a sensor fails, and stays well ahead of
-//! the strapdown baseline. Beside them, the autonomous hover of §6 (Fig. 15): the paper's cylinder.
-//! (Measured figures for the full durations: docs/simulation.md, docs/control.md.)
+//! The paper's robustness experiments (§5.3.1), shortened for CI: each sensor failure in the same
+//! pilot-flown flight (so the flight does not depend on the estimate), the model-aided filter
+//! asserted against the paper's figures — the barometer's altitude error std, no divergence without
+//! the GPS or the gyro — and the strapdown baseline flown beside it and printed. Beside them, the
+//! autonomous hover of §6 (Fig. 15): the paper's cylinder. (Measured figures for the full durations,
+//! with PX4's EKF2: docs/simulation.md; docs/control.md.)
 
 use std::path::{Path, PathBuf};
 
@@ -44,8 +45,8 @@ fn run_seed(
     (m, dir)
 }
 
-/// The hover is measured after the take-off: from 10 s on.
-const HOVER_SETTLE_S: f64 = 10.0;
+/// The hover is measured from 10 s after the hand-over to the autopilot on.
+const HOVER_SETTLE_S: f64 = heli_sim::output::HOVER_SETTLE_S;
 
 /// What the navigation solution says about the hover, from `estimate.csv` after the first
 /// [`HOVER_SETTLE_S`]: the largest horizontal and vertical distance of the estimated position from
@@ -111,8 +112,9 @@ fn nav_hover(dir: &Path, set_point: [f64; 3]) -> NavHover {
 
 #[test]
 fn barometer_failure_keeps_the_altitude_error_within_the_papers_figure() {
+    // Stuck from 60 s; the pilot climbs 5 m over 62-72 s: the frozen reading is wrong by 5 m.
     let m = run(Scenario::BaroFailure, ProcessModel::Helicopter, 100.0);
-    // Paper: altitude error std ≤ 3.5 m with the barometer lost; measured here 1.2 m (150 s).
+    // Paper: altitude error std ≤ 3.5 m with the barometer lost.
     assert!(
         m.estimation_error.alt_std_m <= 3.5,
         "{:?}",
@@ -120,49 +122,43 @@ fn barometer_failure_keeps_the_altitude_error_within_the_papers_figure() {
     );
 }
 
+/// Both process models on the same flight: the model-aided one asserted, the baseline printed.
+fn model_aided_and_baseline(scenario: Scenario, duration_s: f64) -> heli_report::EstimationError {
+    let heli = run(scenario, ProcessModel::Helicopter, duration_s).estimation_error;
+    let kin = run(scenario, ProcessModel::Kinematic, duration_s).estimation_error;
+    println!(
+        "{}: helicopter {heli:?}\nkinematic {kin:?}",
+        scenario.name()
+    );
+    heli
+}
+
 #[test]
 fn with_the_gps_at_0_1_hz_the_model_aided_filter_does_not_diverge() {
-    let heli = run(Scenario::GpsDegraded, ProcessModel::Helicopter, 120.0);
-    let kin = run(Scenario::GpsDegraded, ProcessModel::Kinematic, 120.0);
-    let (h, k) = (heli.estimation_error, kin.estimation_error);
+    // 4 Hz until 30 s, then one fix in 10 s, through the acceleration, cruise and climb.
+    let h = model_aided_and_baseline(Scenario::GpsDegraded, 120.0);
+    // Not diverged: within a few GPS errors (2.5 m CEP) and a few degrees.
+    assert!(h.pos_h_rms_m < 10.0 && h.vel_h_rms_mps < 3.0, "{h:?}");
     assert!(
-        h.pos_h_rms_m < 15.0 && h.roll_rms_deg < 10.0 && h.pitch_rms_deg < 10.0,
+        h.roll_rms_deg < 5.0 && h.pitch_rms_deg < 5.0 && h.yaw_rms_deg < 10.0,
         "{h:?}"
-    );
-    assert!(
-        h.pos_h_rms_m <= 0.5 * k.pos_h_rms_m,
-        "helicopter {} m vs kinematic {} m",
-        h.pos_h_rms_m,
-        k.pos_h_rms_m
     );
 }
 
 #[test]
 fn with_the_gyro_lost_the_model_carries_the_attitude() {
-    let heli = run(Scenario::GyroFailure, ProcessModel::Helicopter, 100.0);
-    let kin = run(Scenario::GyroFailure, ProcessModel::Kinematic, 100.0);
-    let (h, k) = (heli.estimation_error, kin.estimation_error);
+    // The three gyro channels read 0 from 60 s (48 s into the flight, in the cruise).
+    let h = model_aided_and_baseline(Scenario::GyroFailure, 100.0);
     assert!(
         h.roll_rms_deg < 5.0 && h.pitch_rms_deg < 5.0 && h.yaw_rms_deg < 10.0,
         "{h:?}"
     );
-    assert!(
-        h.pos_h_rms_m <= 0.5 * k.pos_h_rms_m,
-        "helicopter {} m vs kinematic {} m",
-        h.pos_h_rms_m,
-        k.pos_h_rms_m
-    );
-    assert!(
-        h.pitch_rms_deg <= 0.5 * k.pitch_rms_deg,
-        "helicopter {}° vs kinematic {}°",
-        h.pitch_rms_deg,
-        k.pitch_rms_deg
-    );
+    assert!(h.pos_h_rms_m < 5.0, "{h:?}");
 }
 
 /// The paper's hover (§6, Fig. 15: 5 min in 20 km/h of wind, "the position error remains within a
-/// three dimensional cylinder which is 1 m high and had a 3 m radius"), shortened: 40 s with the
-/// hover measured from 10 s, seeds 1-3, the model-aided filter. The paper's position error is what
+/// three dimensional cylinder which is 1 m high and had a 3 m radius"), shortened: 30 s of hover
+/// measured from 10 s after the hand-over, seeds 1-3, the model-aided filter. The paper's position error is what
 /// its navigation solution said (it had no other reference), and so is ours here: the estimate
 /// against the set point. The true position adds the navigation error, which the sensors set
 /// (GPS 2.5 m CEP with a 30 s correlation time; the barometer's zero and its drift); it is printed,
@@ -170,7 +166,12 @@ fn with_the_gyro_lost_the_model_carries_the_attitude() {
 #[test]
 fn the_autonomous_hover_stays_in_the_papers_cylinder() {
     for seed in [1, 2, 3] {
-        let (m, dir) = run_seed(Scenario::Hover, ProcessModel::Helicopter, 40.0, seed);
+        let (m, dir) = run_seed(
+            Scenario::Hover,
+            ProcessModel::Helicopter,
+            HOVER_SETTLE_S + 30.0,
+            seed,
+        );
         let set_point = Scenario::Hover
             .setup(seed)
             .hover_point

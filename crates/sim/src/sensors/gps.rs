@@ -35,6 +35,16 @@ pub struct GpsOutage {
     pub mode: OutageMode,
 }
 
+/// From `from_s` on, only one epoch per `period_s` is sent (the paper's 0.1 Hz test thins a 4 Hz
+/// receiver's output); the error processes run on at the receiver's rate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GpsThinning {
+    /// First true time thinned, s.
+    pub from_s: f64,
+    /// Period of the epochs kept, s: the epoch nearest to each `from_s + k·period_s` is sent.
+    pub period_s: f64,
+}
+
 /// GPS settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GpsConfig {
@@ -69,6 +79,8 @@ pub struct GpsConfig {
     pub tow_start_s: f64,
     /// Outages.
     pub outages: Vec<GpsOutage>,
+    /// Thinning of the output rate (none by default).
+    pub thinning: Option<GpsThinning>,
 }
 
 impl Default for GpsConfig {
@@ -89,6 +101,7 @@ impl Default for GpsConfig {
             week: 1478,
             tow_start_s: 388_800.0,
             outages: Vec::new(),
+            thinning: None,
         }
     }
 }
@@ -205,6 +218,9 @@ impl GpsModel {
             let dt = t_e - self.last_epoch_s;
             self.last_epoch_s = t_e;
             let (ep, ev) = self.errors.step(dt);
+            if self.thinned(t_e) {
+                continue;
+            }
             let outage = self.config.outages.iter().find(|o| o.window.contains(t_e));
             let msg = match outage.map(|o| o.mode) {
                 Some(OutageMode::Silent) => continue,
@@ -224,6 +240,20 @@ impl GpsModel {
             }
         }
         super::emit_pending(&mut self.pending, now, out);
+    }
+
+    /// Whether the epoch at `t_e` is dropped by the thinning.
+    fn thinned(&self, t_e: f64) -> bool {
+        let Some(th) = self.config.thinning else {
+            return false;
+        };
+        if t_e < th.from_s {
+            return false;
+        }
+        // Kept: the epoch nearest to each from_s + k·period (within half a receiver period).
+        let since = t_e - th.from_s;
+        let k = (since / th.period_s).round();
+        (since - k * th.period_s).abs() >= 0.5 * self.config.period_s
     }
 
     fn itow_ms(&self, t_e: f64) -> u32 {

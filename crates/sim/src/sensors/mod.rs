@@ -18,7 +18,7 @@ pub use baro::{BaroConfig, BaroFailure, BaroFailureMode, Ms5534Model};
 pub use discrete::{
     Pilot, PilotConfig, PilotModel, ScriptedPilot, SwitchModel, MODE_AUTONOMOUS_US, MODE_MANUAL_US,
 };
-pub use gps::{GpsConfig, GpsErrorModel, GpsModel, GpsOutage, OutageMode};
+pub use gps::{GpsConfig, GpsErrorModel, GpsModel, GpsOutage, GpsThinning, OutageMode};
 pub use imu::{Gx1Model, GyroFailure, GyroFailureMode, ImuConfig, VibrationConfig};
 pub use mag::{Hmr2300Model, MagConfig};
 

@@ -513,6 +513,26 @@ fn gps_thinning_to_a_tenth_of_a_hertz() {
 }
 
 #[test]
+fn gps_thinned_from_a_time_on_keeps_one_epoch_in_forty() {
+    let mut cfg = SensorsConfig::default();
+    cfg.gps.thinning = Some(crate::sensors::GpsThinning {
+        from_s: 5.0,
+        period_s: 10.0,
+    });
+    let r = run(truth_on_ground(2), cfg, 3, 36.0, None);
+    let t: Vec<u64> = of(&r, ChunkSource::Gps).iter().map(|c| c.t_ns).collect();
+    // 4 Hz until 5 s (epochs 0 … 4.75 s), then the epochs at 5, 15, 25, 35 s; 100 ms latency.
+    let before: Vec<u64> = (0..20).map(|k| 100_000_000 + k * 250_000_000).collect();
+    let after = [
+        5_100_000_000,
+        15_100_000_000,
+        25_100_000_000,
+        35_100_000_000,
+    ];
+    assert_eq!(t, [before.as_slice(), &after].concat());
+}
+
+#[test]
 fn switches_open_at_take_off_and_pilot_script_interpolates() {
     let mut cfg = SensorsConfig::default();
     cfg.pilot.script = ScriptedPilot {
