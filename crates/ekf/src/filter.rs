@@ -39,7 +39,7 @@ use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
 use crate::aids::{self, Source};
 use crate::geodesy::LocalNed;
-use crate::notch::Notch;
+use crate::notch::ImuNotches;
 use crate::process::{predict, ImuInputNoise, ImuSample, Inputs, ProcessModel};
 use crate::update::{
     all_finite, bound_diagonal, chi2_quantile, fuse, project_unit_quaternion, Cov, Outcome, Vector,
@@ -196,7 +196,7 @@ pub struct Filter {
     /// The landing switches have opened at least once since initialisation.
     lifted_off: bool,
     mag_reference: Option<Vector3<f64>>,
-    notches: Vec<[Notch; 6]>,
+    notches: ImuNotches,
     non_finite_resets: u64,
     /// Sums of the samples collected before initialisation: (count, Σf, Σω, Σmag, mag count).
     init: (usize, Vector3<f64>, Vector3<f64>, Vector3<f64>, usize),
@@ -215,11 +215,7 @@ impl Filter {
     /// A filter waiting for its first IMU sample.
     pub fn new(cfg: EkfConfig) -> Self {
         let sq = |v: &Vector| v.map(|s| s * s);
-        let notches = cfg
-            .notches
-            .iter()
-            .map(|n| [Notch::new(n.centre_hz, n.bandwidth_hz, cfg.imu_rate_hz); 6])
-            .collect();
+        let notches = ImuNotches::new(&cfg.notches, cfg.imu_rate_hz);
         let history_cap = Self::history_capacity(&cfg);
         Self {
             q_density: sq(&cfg.q_sigma),
@@ -337,7 +333,7 @@ impl Filter {
                 *n = 0;
             }
         }
-        let imu = imu.map(|m| self.notch(m));
+        let imu = imu.map(|m| self.notches.apply(m));
         if !self.initialized() {
             let Some(sample) = imu else { return };
             let (n, f, w, m, nm) = &mut self.init;
@@ -407,26 +403,6 @@ impl Filter {
         // The others (at or after t_s): at the new node, fused after its IMU update.
         self.add_aids(aids.iter().filter(|a| !before_now(a)));
         self.guard(t_s);
-    }
-
-    fn notch(&mut self, m: ImuSample) -> ImuSample {
-        let mut ch = [
-            m.f_b_mps2.x,
-            m.f_b_mps2.y,
-            m.f_b_mps2.z,
-            m.omega_b_radps.x,
-            m.omega_b_radps.y,
-            m.omega_b_radps.z,
-        ];
-        for bank in &mut self.notches {
-            for (c, n) in ch.iter_mut().zip(bank.iter_mut()) {
-                *c = n.apply(*c);
-            }
-        }
-        ImuSample {
-            f_b_mps2: Vector3::new(ch[0], ch[1], ch[2]),
-            omega_b_radps: Vector3::new(ch[3], ch[4], ch[5]),
-        }
     }
 
     /// Attitude from the accelerometer (gravity) and, with a magnetic reference, the magnetometer;

@@ -9,6 +9,11 @@
 
 use core::f64::consts::PI;
 
+use nalgebra::Vector3;
+
+use crate::filter::NotchConfig;
+use crate::process::ImuSample;
+
 /// One biquad section, direct form I.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Notch {
@@ -60,6 +65,40 @@ impl Notch {
             // A non-finite input poisons an IIR state: restart on the next sample.
             self.primed = false;
             input
+        }
+    }
+}
+
+/// The configured notches on the six IMU channels (accelerometer x, y, z, then gyro x, y, z): one
+/// section per line and channel, the lines applied in their configured order. The filter runs them
+/// on every IMU sample, and so does any peer estimator that must see the same samples.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImuNotches {
+    banks: Vec<[Notch; 6]>,
+}
+
+impl ImuNotches {
+    /// The notches of `lines` for samples at `sample_hz`.
+    pub fn new(lines: &[NotchConfig], sample_hz: f64) -> Self {
+        let banks = lines
+            .iter()
+            .map(|n| [Notch::new(n.centre_hz, n.bandwidth_hz, sample_hz); 6])
+            .collect();
+        Self { banks }
+    }
+
+    /// Filters one IMU sample.
+    pub fn apply(&mut self, m: ImuSample) -> ImuSample {
+        let (f, w) = (m.f_b_mps2, m.omega_b_radps);
+        let mut ch = [f.x, f.y, f.z, w.x, w.y, w.z];
+        for bank in &mut self.banks {
+            for (c, n) in ch.iter_mut().zip(bank.iter_mut()) {
+                *c = n.apply(*c);
+            }
+        }
+        ImuSample {
+            f_b_mps2: Vector3::new(ch[0], ch[1], ch[2]),
+            omega_b_radps: Vector3::new(ch[3], ch[4], ch[5]),
         }
     }
 }

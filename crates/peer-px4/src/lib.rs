@@ -43,7 +43,7 @@ use ekf2::{GnssCheckControl, MagDeclinationControl};
 use heli_ekf::filter::{Aid, EkfConfig, NotchConfig};
 use heli_ekf::geodesy::LocalNed;
 use heli_ekf::geodesy::{ecef_to_geodetic, ecef_to_ned_rotation, geodetic_to_ecef, Geodetic};
-use heli_ekf::notch::Notch;
+use heli_ekf::notch::ImuNotches;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use nav_daemon::measure::FrameInput;
 
@@ -160,7 +160,7 @@ impl PeerEstimate {
 /// PX4's EKF2 fed frame by frame.
 pub struct Px4Peer {
     ekf: Ekf<'static>,
-    notches: Vec<[Notch; 6]>,
+    notches: ImuNotches,
     nominal_dt_s: f64,
     t0_s: Option<f64>,
     last_imu_t_s: f64,
@@ -198,11 +198,7 @@ impl Px4Peer {
             let checks = GnssCheckControl::all() - GnssCheckControl::NSATS - GnssCheckControl::PDOP;
             p.set_gps_check_control(checks);
         }
-        let notches = cfg
-            .notches
-            .iter()
-            .map(|n| [Notch::new(n.centre_hz, n.bandwidth_hz, cfg.imu_rate_hz); 6])
-            .collect();
+        let notches = ImuNotches::new(&cfg.notches, cfg.imu_rate_hz);
         Ok(Self {
             ekf,
             notches,
@@ -229,33 +225,23 @@ impl Px4Peer {
     /// filter step (it waits for its IMU down-sampler and its initial alignment).
     pub fn on_frame(&mut self, input: &FrameInput) -> bool {
         if let Some(imu) = &input.imu {
-            let t0 = *self.t0_s.get_or_insert(input.imu_t_s);
+            self.t0_s.get_or_insert(input.imu_t_s);
             let dt_s = if input.imu_t_s > self.last_imu_t_s && self.stats.imu > 0 {
                 input.imu_t_s - self.last_imu_t_s
             } else {
                 self.nominal_dt_s
             };
             self.last_imu_t_s = input.imu_t_s;
-            let mut ch = [
-                imu.f_b_mps2.x,
-                imu.f_b_mps2.y,
-                imu.f_b_mps2.z,
-                imu.omega_b_radps.x,
-                imu.omega_b_radps.y,
-                imu.omega_b_radps.z,
-            ];
-            for bank in &mut self.notches {
-                ch.iter_mut()
-                    .zip(bank.iter_mut())
-                    .for_each(|(c, n)| *c = n.apply(*c));
-            }
-            self.gyro_radps = Vector3::new(ch[3], ch[4], ch[5]);
-            let delta = |k: usize| (ch[k] * dt_s) as f32;
-            let time_us = ((input.imu_t_s - t0) * 1e6 + CLOCK_START_US) as u64;
+            let notched = self.notches.apply(*imu);
+            self.gyro_radps = notched.omega_b_radps;
+            let delta = |v: Vector3<f64>| (v * dt_s).map(|d| d as f32).into();
+            let time_us = self
+                .clock_us(input.imu_t_s)
+                .unwrap_or(CLOCK_START_US as u64);
             self.ekf.set_imu_data(&ImuSample::new(
                 time_us,
-                [delta(3), delta(4), delta(5)],
-                [delta(0), delta(1), delta(2)],
+                delta(notched.omega_b_radps),
+                delta(notched.f_b_mps2),
                 dt_s as f32,
                 dt_s as f32,
             ));
