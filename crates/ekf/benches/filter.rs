@@ -1,6 +1,7 @@
 //! Cost of the filter's 75 Hz step: prediction, IMU update and a fresh magnetometer sample (every
 //! frame), plus a frame that also carries a 200 ms-old GPS solution (rewind and replay of 15 steps);
-//! and its pieces: the prediction alone, each aid's update alone (Jacobian, fusion, quaternion
+//! and its pieces: the prediction alone (an interval's first sub-step, with A, and a second one
+//! with A held), each aid's update alone (Jacobian, fusion, quaternion
 //! projection and variance bounds, as the filter runs them), and the decoding of one 116-byte frame.
 
 use std::hint::black_box;
@@ -9,7 +10,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use heli_ekf::aids;
 use heli_ekf::filter::{Aid, EkfConfig, Filter, TimedAid};
 use heli_ekf::geodesy::{geodetic_to_ecef, Geodetic};
-use heli_ekf::process::{predict, ImuSample, Inputs, ProcessModel};
+use heli_ekf::process::{self, advance, ImuSample, Inputs, Linearisation, ProcessModel};
 use heli_ekf::update::{
     bound_diagonal, chi2_quantile, fuse, project_unit_quaternion, Cov, Outcome, Vector,
 };
@@ -80,27 +81,36 @@ fn bench_pieces(c: &mut Criterion) {
         ("helicopter", ProcessModel::Helicopter),
         ("kinematic", ProcessModel::Kinematic),
     ] {
+        let inputs = Inputs {
+            controls,
+            on_ground: false,
+            imu: Some(imu),
+            params: &cfg.params,
+        };
+        // As the filter runs it: the interval's first sub-step linearises (F and A), a second one
+        // (after an aid) evaluates F alone and holds A.
         c.bench_function(&format!("piece: prediction {name}"), |b| {
-            let inputs = Inputs {
-                controls,
-                on_ground: false,
-                imu: Some(imu),
-                params: &cfg.params,
-            };
+            let mut lin = Linearisation::empty();
             b.iter(|| {
                 let (mut x, mut p) = (x0, p0);
-                predict(
-                    model,
-                    &mut x,
-                    &mut p,
-                    &q_density,
-                    &cfg.imu_input_noise,
-                    &inputs,
-                    black_box(1.0 / 75.0),
-                );
+                let f = lin.refresh(model, &x, &inputs, &cfg.imu_input_noise);
+                advance(&mut x, &mut p, &f, &lin, &q_density, black_box(1.0 / 75.0));
                 black_box((x, p))
             })
         });
+        c.bench_function(
+            &format!("piece: prediction sub-step, A held, {name}"),
+            |b| {
+                let mut lin = Linearisation::empty();
+                lin.refresh(model, &x0, &inputs, &cfg.imu_input_noise);
+                b.iter(|| {
+                    let (mut x, mut p) = (x0, p0);
+                    let f = process::derivative(model, &x, &inputs);
+                    advance(&mut x, &mut p, &f, &lin, &q_density, black_box(0.004));
+                    black_box((x, p))
+                })
+            },
+        );
     }
 
     // Each aid's measurement equals its prediction plus a small offset, so every update is fused.

@@ -16,7 +16,7 @@ use std::hint::black_box;
 use heli_ekf::aids;
 use heli_ekf::filter::{Aid, EkfConfig, Filter, TimedAid};
 use heli_ekf::geodesy::{geodetic_to_ecef, Geodetic};
-use heli_ekf::process::{predict, ImuSample, Inputs, ProcessModel};
+use heli_ekf::process::{advance, ImuSample, Inputs, Linearisation, ProcessModel};
 use heli_ekf::update::{
     bound_diagonal, chi2_quantile, fuse, project_unit_quaternion, Cov, Outcome, Vector,
 };
@@ -112,6 +112,7 @@ fn main() {
         imu: Some(imu()),
         params: &cfg.params,
     };
+    let mut lin = Linearisation::empty();
     for _ in 0..n {
         let (mut x, mut p) = (x0, p0);
         match case {
@@ -144,16 +145,8 @@ fn main() {
                 t += 1.0 / 75.0;
             }
             "prediction-helicopter" | "prediction-kinematic" => {
-                let dt = black_box(1.0 / 75.0);
-                predict(
-                    model,
-                    &mut x,
-                    &mut p,
-                    &q_density,
-                    &cfg.imu_input_noise,
-                    &inputs,
-                    dt,
-                );
+                let f = lin.refresh(model, &x, &inputs, &cfg.imu_input_noise);
+                advance(&mut x, &mut p, &f, &lin, &q_density, black_box(1.0 / 75.0));
             }
             "accel" => {
                 let hc = aids::accel(&x, &controls, &cfg.params, false);

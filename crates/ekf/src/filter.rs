@@ -21,17 +21,16 @@
 //! the interval is integrated once, in time order (predict to the aid, fuse it, predict on to the
 //! frame's time, fuse the IMU). That is the same computation, bit for bit, as filing the aid after
 //! the step and replaying the interval, without the first pass (tests: a twin filter fed each
-//! sample one frame late agrees exactly).
+//! sample one frame late agrees exactly). An interval split by an aid is linearised once: its
+//! sub-steps hold the A of the first ([`Linearisation`]), in the replay as on the way.
 //!
 //! # No allocation in steady state
 //!
 //! Once initialised, [`Filter::step`] allocates and frees nothing: the history is a ring of
-//! [`Filter::history_capacity`] nodes reserved at construction (the oldest node is dropped to make
-//! room, never grown), each node's aids are a fixed-capacity vector of [`NODE_AIDS`], and the replay
+//! [`Filter::history_capacity`] nodes reserved at construction (the oldest node's slot is rewritten
+//! in place to make room: never grown, nothing moved), each node's aids are a fixed-capacity vector of [`NODE_AIDS`], and the replay
 //! walks the history by index (no node is copied). When a node's aids are full, the aid that arrives
 //! is dropped and counted as `too_old` (as an aid older than the history is) — never a panic.
-
-use std::collections::VecDeque;
 
 use heli_model::state::{self as s, State23};
 use heli_model::{Controls, Parameters};
@@ -40,7 +39,10 @@ use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 use crate::aids::{self, Source};
 use crate::geodesy::LocalNed;
 use crate::notch::ImuNotches;
-use crate::process::{predict, ImuInputNoise, ImuSample, Inputs, ProcessModel};
+use crate::process::{
+    self, advance, ImuInputNoise, ImuSample, Inputs, Linearisation, ProcessModel,
+};
+use crate::ring::Ring;
 use crate::update::{
     all_finite, bound_diagonal, chi2_quantile, fuse, project_unit_quaternion, Cov, Outcome, Vector,
 };
@@ -173,6 +175,22 @@ struct Node {
     imu_outcomes: Outcomes,
 }
 
+impl Node {
+    /// A slot's content before its first use.
+    fn blank() -> Self {
+        Self {
+            t_s: f64::NAN,
+            x: State23::default(),
+            p: Cov::zeros(),
+            controls: Controls::default(),
+            on_ground: false,
+            imu: None,
+            aids: heapless::Vec::new(),
+            imu_outcomes: [None, None],
+        }
+    }
+}
+
 /// What became of one measurement's parts (a GPS solution has two: position and velocity). Kept with
 /// the measurement so that a replay replaces, not adds to, its count.
 type Outcomes = [Option<(Source, Outcome)>; 2];
@@ -185,9 +203,9 @@ pub struct Filter {
     p_max: Vector,
     x: State23,
     p: Cov,
-    /// Reserved at construction for `history_cap` nodes; never grows.
-    history: VecDeque<Node>,
-    history_cap: usize,
+    /// [`Self::history_capacity`] nodes reserved at construction; never grows, nodes are
+    /// rewritten in place.
+    history: Ring<Node>,
     stats: [SourceStats; 6],
     gps_frame: Option<LocalNed>,
     baro_reference_m: Option<f64>,
@@ -204,6 +222,8 @@ pub struct Filter {
     gyro_repeat: (Vector3<f64>, u32),
     /// Times the gyro was declared stuck.
     gyro_failures: u64,
+    /// The linearisation of the interval being integrated (held in place: 9 kB).
+    lin: Linearisation,
 }
 
 /// Consecutive bit-identical gyro samples after which the gyro is declared stuck (0.2 s at 75 Hz):
@@ -223,8 +243,7 @@ impl Filter {
             p_max: sq(&cfg.p_max_sigma),
             x: State23::default(),
             p: Cov::from_diagonal(&sq(&cfg.p0_sigma)),
-            history: VecDeque::with_capacity(history_cap),
-            history_cap,
+            history: Ring::new(history_cap, Node::blank),
             stats: [SourceStats::default(); 6],
             gps_frame: None,
             baro_reference_m: None,
@@ -236,12 +255,13 @@ impl Filter {
             init: (0, Vector3::zeros(), Vector3::zeros(), Vector3::zeros(), 0),
             gyro_repeat: (Vector3::repeat(f64::NAN), 0),
             gyro_failures: 0,
+            lin: Linearisation::empty(),
             cfg,
         }
     }
 
     /// Nodes the history holds for this configuration: `history_s × imu_rate_hz` (rounded up) plus a
-    /// margin of [`HISTORY_MARGIN_NODES`]; 0.6 s at 75 Hz: 53. When it is full the oldest node is
+    /// margin of `HISTORY_MARGIN_NODES` (8); 0.6 s at 75 Hz: 53. When it is full the oldest node is
     /// dropped even if it is younger than `history_s` (only when steps come faster than `imu_rate_hz`).
     pub fn history_capacity(cfg: &EkfConfig) -> usize {
         let nominal = cfg.history_s * cfg.imu_rate_hz;
@@ -289,6 +309,12 @@ impl Filter {
     /// Times the gyro was declared stuck.
     pub fn gyro_failures(&self) -> u64 {
         self.gyro_failures
+    }
+
+    /// Times A = ∂F/∂X has been evaluated: once per integrated IMU interval (an interval split by
+    /// an aid holds its A: [`Linearisation`]), replayed intervals included.
+    pub fn linearisations(&self) -> u64 {
+        self.lin.refreshes()
     }
 
     /// Times the estimate went non-finite and was re-initialised.
@@ -377,6 +403,8 @@ impl Filter {
         let kept_from = self.nodes_dropped_by_push(t_s);
         let before_now = |a: &&TimedAid| a.t_s < t_s;
         let earliest = self.file_aids(aids.iter().filter(before_now), t_s, kept_from);
+        // The newest interval's linearisation, from its first sub-step (in the replay, if any).
+        self.lin.clear();
         let (mut x, mut p, from_t) = match earliest {
             Some(k) => self.replay_from(k),
             None => {
@@ -387,7 +415,8 @@ impl Filter {
             }
         };
         if let Some(last) = self.history.back() {
-            self.predict_node(&mut x, &mut p, last, from_t, t_s);
+            let (cfg, q) = (&self.cfg, &self.q_density);
+            Self::predict_node(cfg, q, &mut self.lin, &mut x, &mut p, last, from_t, t_s);
         }
         let outcomes = match imu {
             Some(sample) => self.fuse_imu(&mut x, &mut p, &sample, &controls, on_ground),
@@ -439,19 +468,17 @@ impl Filter {
     }
 
     fn push_node(&mut self, t_s: f64, controls: Controls, on_ground: bool, imu: Option<ImuSample>) {
-        if self.history.len() >= self.history_cap {
-            self.history.pop_front(); // full: the ring never grows
+        // Full: the oldest node's slot is rewritten (the ring never grows, nothing is moved).
+        if let Some(node) = self.history.push_back_slot() {
+            node.t_s = t_s;
+            node.x = self.x;
+            node.p = self.p;
+            node.controls = controls;
+            node.on_ground = on_ground;
+            node.imu = imu;
+            node.aids.clear();
+            node.imu_outcomes = [None, None];
         }
-        self.history.push_back(Node {
-            t_s,
-            x: self.x,
-            p: self.p,
-            controls,
-            on_ground,
-            imu,
-            aids: heapless::Vec::new(),
-            imu_outcomes: [None, None],
-        });
         while self
             .history
             .front()
@@ -462,25 +489,38 @@ impl Filter {
         }
     }
 
-    fn inputs<'a>(&'a self, node: &Node) -> Inputs<'a> {
-        Inputs {
+    /// Predicts from `from_s` to `to_s` within `node`'s interval. `lin` is the interval's
+    /// linearisation: cleared at the interval's start, it is computed at the first sub-step and
+    /// held for the others ([`Linearisation`]), so an interval split by an aid evaluates A once.
+    /// (A function of the fields it uses, so that the caller can lend `self.lin` beside them.)
+    #[allow(clippy::too_many_arguments)]
+    fn predict_node(
+        cfg: &EkfConfig,
+        q_density: &Vector,
+        lin: &mut Linearisation,
+        x: &mut State23,
+        p: &mut Cov,
+        node: &Node,
+        from_s: f64,
+        to_s: f64,
+    ) {
+        let dt_s = to_s - from_s;
+        if !(dt_s > 0.0 && dt_s.is_finite()) {
+            return;
+        }
+        let model = cfg.process_model;
+        let inputs = Inputs {
             controls: node.controls,
             on_ground: node.on_ground,
             imu: node.imu,
-            params: &self.cfg.params,
-        }
-    }
-
-    fn predict_node(&self, x: &mut State23, p: &mut Cov, node: &Node, from_s: f64, to_s: f64) {
-        predict(
-            self.cfg.process_model,
-            x,
-            p,
-            &self.q_density,
-            &self.cfg.imu_input_noise,
-            &self.inputs(node),
-            to_s - from_s,
-        );
+            params: &cfg.params,
+        };
+        let f = if lin.held() {
+            process::derivative(model, x, &inputs)
+        } else {
+            lin.refresh(model, x, &inputs, &cfg.imu_input_noise)
+        };
+        advance(x, p, &f, lin, q_density, dt_s);
     }
 
     fn gate(&self, source: Source, dof: usize) -> f64 {
@@ -620,7 +660,7 @@ impl Filter {
     /// How many of the oldest nodes [`Self::push_node`] at `t_s` will drop (the ring full, then
     /// the nodes older than `history_s`).
     fn nodes_dropped_by_push(&self, t_s: f64) -> usize {
-        let mut n = usize::from(self.history.len() >= self.history_cap);
+        let mut n = usize::from(self.history.len() >= self.history.capacity());
         while self
             .history
             .get(n)
@@ -709,7 +749,8 @@ impl Filter {
 
     /// Re-runs the filter from node `k` through the newest node's aids with every input and
     /// measurement of the history; returns the state, its covariance and its time (the newest
-    /// node's last aid, or the node itself).
+    /// node's last aid, or the node itself), and leaves in `self.lin` the newest interval's
+    /// linearisation (if its integration has started).
     fn replay_from(&mut self, k: usize) -> (State23, Cov, f64) {
         let Some(start) = self.history.get(k) else {
             return (self.x, self.p, self.time_s().unwrap_or(0.0));
@@ -720,9 +761,11 @@ impl Filter {
         // By index, the nodes in place (a node is several kB): nothing here is copied or allocated.
         for i in k..=last {
             t = self.history[i].t_s;
+            self.lin.clear(); // a new interval: linearised at its first sub-step
             for j in 0..self.history[i].aids.len() {
                 let (aid, old) = self.history[i].aids[j];
-                self.predict_node(&mut x, &mut p, &self.history[i], t, aid.t_s);
+                let (cfg, q, node) = (&self.cfg, &self.q_density, &self.history[i]);
+                Self::predict_node(cfg, q, &mut self.lin, &mut x, &mut p, node, t, aid.t_s);
                 t = aid.t_s;
                 let new = self.fuse_aid(&mut x, &mut p, &aid.aid);
                 self.record(&old, &new);
@@ -732,7 +775,8 @@ impl Filter {
                 let (controls, on_ground) = (self.history[i].controls, self.history[i].on_ground);
                 let next = &self.history[i + 1];
                 let (next_t, next_imu, old) = (next.t_s, next.imu, next.imu_outcomes);
-                self.predict_node(&mut x, &mut p, &self.history[i], t, next_t);
+                let (cfg, q, node) = (&self.cfg, &self.q_density, &self.history[i]);
+                Self::predict_node(cfg, q, &mut self.lin, &mut x, &mut p, node, t, next_t);
                 if let Some(imu) = next_imu {
                     let new = self.fuse_imu(&mut x, &mut p, &imu, &controls, on_ground);
                     self.record(&old, &new);

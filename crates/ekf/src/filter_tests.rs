@@ -398,6 +398,52 @@ fn an_aid_in_the_newest_interval_is_fused_on_the_way_exactly_as_a_replay_would()
 /// The barometer's reading alternates between two quantisation levels 0.84 m apart, as the MS5534's
 /// does on the ground. On the gear the reference becomes their mean; after the lift-off it stays. Returns the mean estimated height (−z) over the last 5 s of
 /// 10 s on the gear and 10 s in the air at rest, the readings going on alike (kinematic model).
+#[test]
+fn an_interval_split_by_an_aid_is_linearised_once() {
+    for model in [ProcessModel::Helicopter, ProcessModel::Kinematic] {
+        let field = Vector3::new(2.1e-5, 0.2e-5, 4.3e-5);
+        let cfg = EkfConfig {
+            mag_reference_ned_t: Some(field),
+            ..EkfConfig::paper_defaults(model)
+        };
+        let init_samples = cfg.init_samples;
+        let mut filter = Filter::new(cfg);
+        let mut noise = Gauss(3);
+        let mut step = |filter: &mut Filter, k: usize, aids: &[TimedAid]| {
+            let imu = ImuSample {
+                f_b_mps2: Vector3::new(0.0, 0.0, -9.8)
+                    + Vector3::from_fn(|_, _| 0.3 * noise.normal()),
+                omega_b_radps: Vector3::from_fn(|_, _| 0.02 * noise.normal()),
+            };
+            filter.step(k as f64 * DT, Controls::default(), false, Some(imu), aids);
+        };
+        for k in 0..init_samples {
+            step(&mut filter, k, &[]);
+        }
+        assert!(filter.initialized());
+        let mag = |k: usize| TimedAid {
+            t_s: k as f64 * DT - 0.004,
+            aid: Aid::Mag(field),
+        };
+        // Every interval split by a magnetometer sample 4 ms before its end: two sub-steps, one A.
+        let before = filter.linearisations();
+        for k in init_samples..init_samples + 100 {
+            step(&mut filter, k, &[mag(k)]);
+        }
+        assert_eq!(filter.linearisations() - before, 100, "{model:?}");
+        assert!(
+            filter.stats()[Source::Mag.index()].fused >= 99,
+            "{:?}",
+            filter.stats()
+        );
+        // A sample 3 intervals old rewinds: the 3 replayed intervals and the new one, once each.
+        let k = init_samples + 100;
+        let before = filter.linearisations();
+        step(&mut filter, k, &[mag(k - 3)]);
+        assert_eq!(filter.linearisations() - before, 4, "{model:?}");
+    }
+}
+
 fn height_over_the_baro_midpoint(refine_on_ground: bool) -> f64 {
     let mut filter = Filter::new(EkfConfig::paper_defaults(ProcessModel::Kinematic));
     let g = Parameters::paper_airframe().g;

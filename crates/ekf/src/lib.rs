@@ -6,4 +6,5 @@ pub mod filter;
 pub mod geodesy;
 pub mod notch;
 pub mod process;
+mod ring;
 pub mod update;

@@ -98,64 +98,173 @@ pub struct Inputs<'a> {
     pub params: &'a Parameters,
 }
 
-/// F(X, U) and A = ∂F/∂X, plus the IMU-noise covariance density for the kinematic model (`None` for
-/// the helicopter model, whose Q is diagonal).
-fn f_and_a(
-    model: ProcessModel,
-    x: &State23,
-    inputs: &Inputs<'_>,
-    imu_noise: &ImuInputNoise,
-) -> (Vector, Cov, Option<Cov>) {
+/// The kinematic model's IMU sample (a level, still reading without one).
+fn imu_or_still(inputs: &Inputs<'_>) -> ([f64; 3], [f64; 3]) {
+    let imu = inputs.imu.unwrap_or(ImuSample {
+        f_b_mps2: Vector3::new(0.0, 0.0, -inputs.params.g),
+        omega_b_radps: Vector3::zeros(),
+    });
+    let (f, w) = (imu.f_b_mps2, imu.omega_b_radps);
+    ([f.x, f.y, f.z], [w.x, w.y, w.z])
+}
+
+/// Time constant of the kinematic model's decay of the states nothing observes, s.
+const KINEMATIC_DECAY_S: f64 = 1.0;
+
+/// F(X, U) alone, in plain f64 (a few per cent of the cost of F with A by dual numbers).
+pub fn derivative(model: ProcessModel, x: &State23, inputs: &Inputs<'_>) -> Vector {
     match model {
         ProcessModel::Helicopter => {
-            let (f, a) = heli_model::derivative_and_jacobian(
-                x,
-                &inputs.controls,
-                inputs.params,
-                inputs.on_ground,
-            );
-            (f, a, None)
+            heli_model::derivative(x, &inputs.controls, inputs.params, inputs.on_ground)
         }
         ProcessModel::Kinematic => {
-            let imu = inputs.imu.unwrap_or(ImuSample {
-                f_b_mps2: Vector3::new(0.0, 0.0, -inputs.params.g),
-                omega_b_radps: Vector3::zeros(),
-            });
-            let fb = [imu.f_b_mps2.x, imu.f_b_mps2.y, imu.f_b_mps2.z];
-            let om = [
-                imu.omega_b_radps.x,
-                imu.omega_b_radps.y,
-                imu.omega_b_radps.z,
-            ];
-            let tau = 1.0;
-            // A: duals over the state.
-            let xd: [Dual<N_STATES>; N_STATES] = core::array::from_fn(|i| Dual::var(x.0[i], i));
-            let fd = kinematic_derivative(
-                &xd,
-                &fb.map(Dual::cst),
-                &om.map(Dual::cst),
-                inputs.params.g,
-                tau,
-            );
-            let f = SVector::from_fn(|i, _| fd[i].re);
-            let a = SMatrix::from_fn(|i, j| fd[i].du[j]);
-            // G = ∂F/∂(f, Ω): duals over the six IMU inputs.
-            let xc: [Dual<6>; N_STATES] = core::array::from_fn(|i| Dual::cst(x.0[i]));
-            let fbd: [Dual<6>; 3] = core::array::from_fn(|i| Dual::var(fb[i], i));
-            let omd: [Dual<6>; 3] = core::array::from_fn(|i| Dual::var(om[i], 3 + i));
-            let gd = kinematic_derivative(&xc, &fbd, &omd, inputs.params.g, tau);
-            let g = SMatrix::<f64, N, 6>::from_fn(|i, j| gd[i].du[j]);
-            let mut noise = SMatrix::<f64, 6, 6>::zeros();
-            for k in 0..3 {
-                noise[(k, k)] = imu_noise.accel_density.powi(2);
-                noise[(3 + k, 3 + k)] = imu_noise.gyro_density.powi(2);
-            }
-            (f, a, Some(g * noise * g.transpose()))
+            let (fb, om) = imu_or_still(inputs);
+            let xa: [f64; N_STATES] = core::array::from_fn(|i| x.0[i]);
+            let f = kinematic_derivative(&xa, &fb, &om, inputs.params.g, KINEMATIC_DECAY_S);
+            SVector::from(f)
         }
     }
 }
 
-/// Predicts (x, p) over `dt_s` with process-noise density `q` (diagonal, per state).
+/// The linearisation the covariance prediction uses over one IMU interval: A = ∂F/∂X with the
+/// pattern of its non-zero entries and, for the kinematic model, the IMU-noise density G Q_imu Gᵀ
+/// (`None` for the helicopter model, whose Q is diagonal).
+///
+/// The paper's discrete prediction linearises once per sampling period Ts, at X_e. When an aid
+/// falls inside the interval (the magnetometer's sample, 4 ms before the IMU's, in every frame) the
+/// interval is integrated in two sub-steps, and both use the A of the interval's first one: the
+/// state is advanced with F at each sub-step's start, the covariance with A held — the paper's own
+/// approximation, a linearisation per Ts, kept when the interval is split. Evaluating A
+/// (23-partial duals, about 1 µs) is the largest cost of a prediction after the covariance product
+/// itself; a held sub-step costs F alone.
+pub struct Linearisation {
+    a: Cov,
+    rows: SparsePattern,
+    /// The dense part of Q (G Q_imu Gᵀ), used when `dense_q`.
+    q_imu: Cov,
+    dense_q: bool,
+    /// Whether this holds the current interval's linearisation (cleared at an interval's start).
+    held: bool,
+    /// Linearisations computed so far (A evaluations).
+    refreshes: u64,
+}
+
+impl Linearisation {
+    /// An empty one (A = 0, nothing held), to be filled by [`Self::refresh`].
+    pub fn empty() -> Self {
+        Self {
+            a: Cov::zeros(),
+            rows: SparsePattern {
+                len: [0; N],
+                col: [[0; N]; N],
+            },
+            q_imu: Cov::zeros(),
+            dense_q: false,
+            held: false,
+            refreshes: 0,
+        }
+    }
+
+    /// A given matrix (and an optional dense part of Q) as a linearisation.
+    pub fn new(a: Cov, q_extra: Option<Cov>) -> Self {
+        let mut out = Self::empty();
+        out.a = a;
+        out.rows.refresh(&out.a);
+        if let Some(q) = q_extra {
+            out.q_imu = q;
+            out.dense_q = true;
+        }
+        out.held = true;
+        out
+    }
+
+    /// F and the linearisation at `x` (one dual-number evaluation gives both).
+    pub fn at(
+        model: ProcessModel,
+        x: &State23,
+        inputs: &Inputs<'_>,
+        imu_noise: &ImuInputNoise,
+    ) -> (Vector, Self) {
+        let mut out = Self::empty();
+        let f = out.refresh(model, x, inputs, imu_noise);
+        (f, out)
+    }
+
+    /// Linearises at `x` in place and returns F there; the result is then held.
+    pub fn refresh(
+        &mut self,
+        model: ProcessModel,
+        x: &State23,
+        inputs: &Inputs<'_>,
+        imu_noise: &ImuInputNoise,
+    ) -> Vector {
+        let f = match model {
+            ProcessModel::Helicopter => {
+                self.dense_q = false;
+                heli_model::derivative_and_jacobian_into(
+                    x,
+                    &inputs.controls,
+                    inputs.params,
+                    inputs.on_ground,
+                    &mut self.a,
+                )
+            }
+            ProcessModel::Kinematic => {
+                let (fb, om) = imu_or_still(inputs);
+                let (g, tau) = (inputs.params.g, KINEMATIC_DECAY_S);
+                // A: duals over the state.
+                let xd: [Dual<N_STATES>; N_STATES] = core::array::from_fn(|i| Dual::var(x.0[i], i));
+                let fd = kinematic_derivative(&xd, &fb.map(Dual::cst), &om.map(Dual::cst), g, tau);
+                for (j, column) in self.a.data.0.iter_mut().enumerate() {
+                    for (v, fi) in column.iter_mut().zip(&fd) {
+                        *v = fi.du[j];
+                    }
+                }
+                // G = ∂F/∂(f, Ω): duals over the six IMU inputs.
+                let xc: [Dual<6>; N_STATES] = core::array::from_fn(|i| Dual::cst(x.0[i]));
+                let fbd: [Dual<6>; 3] = core::array::from_fn(|i| Dual::var(fb[i], i));
+                let omd: [Dual<6>; 3] = core::array::from_fn(|i| Dual::var(om[i], 3 + i));
+                let gd = kinematic_derivative(&xc, &fbd, &omd, g, tau);
+                let g = SMatrix::<f64, N, 6>::from_fn(|i, j| gd[i].du[j]);
+                let mut noise = SMatrix::<f64, 6, 6>::zeros();
+                for k in 0..3 {
+                    noise[(k, k)] = imu_noise.accel_density.powi(2);
+                    noise[(3 + k, 3 + k)] = imu_noise.gyro_density.powi(2);
+                }
+                self.q_imu = g * noise * g.transpose();
+                self.dense_q = true;
+                SVector::from_fn(|i, _| fd[i].re)
+            }
+        };
+        self.rows.refresh(&self.a);
+        self.held = true;
+        self.refreshes += 1;
+        f
+    }
+
+    /// How many times [`Self::refresh`] has run (A evaluated).
+    pub fn refreshes(&self) -> u64 {
+        self.refreshes
+    }
+
+    /// Whether it holds a linearisation (of the current interval, if cleared at its start).
+    pub fn held(&self) -> bool {
+        self.held
+    }
+
+    /// Forgets the linearisation (a new interval starts).
+    pub fn clear(&mut self) {
+        self.held = false;
+    }
+
+    /// The dense part of Q (kinematic model), if any.
+    fn q_extra(&self) -> Option<&Cov> {
+        self.dense_q.then_some(&self.q_imu)
+    }
+}
+
+/// Predicts (x, p) over `dt_s` with process-noise density `q` (diagonal, per state), linearising
+/// at `x` (a whole interval in one step).
 pub fn predict(
     model: ProcessModel,
     x: &mut State23,
@@ -168,10 +277,26 @@ pub fn predict(
     if !(dt_s > 0.0 && dt_s.is_finite()) {
         return;
     }
-    let (f, a, q_imu) = f_and_a(model, x, inputs, imu_noise);
+    let mut lin = Linearisation::empty();
+    let f = lin.refresh(model, x, inputs, imu_noise);
+    advance(x, p, &f, &lin, q_diag, dt_s);
+}
+
+/// One (sub-)step: X ← X + F Ts with the given F (at X), P through the given linearisation.
+pub fn advance(
+    x: &mut State23,
+    p: &mut Cov,
+    f: &Vector,
+    lin: &Linearisation,
+    q_diag: &Vector,
+    dt_s: f64,
+) {
+    if !(dt_s > 0.0 && dt_s.is_finite()) {
+        return;
+    }
     x.0 += f * dt_s;
     x.normalize_quaternion();
-    propagate_covariance(p, &a, q_diag, q_imu.as_ref(), dt_s);
+    propagate(p, lin, q_diag, dt_s);
 }
 
 /// A matrix as its columns (nalgebra's storage is column-major: `m.data.0[j]` is column j).
@@ -185,21 +310,17 @@ fn axpy(y: &mut [f64; N], a: f64, x: &[f64; N]) {
     }
 }
 
-/// The rows of A as lists of the columns of their non-zero entries, in column order (the values
-/// are read from A).
-struct SparseRows<'a> {
-    a: &'a Columns,
+/// The pattern of A's non-zero entries: per row, the columns of its non-zeros in column order (the
+/// values are read from A).
+struct SparsePattern {
     len: [usize; N],
     col: [[u8; N]; N],
 }
 
-impl<'a> SparseRows<'a> {
-    fn new(a: &'a Cov) -> Self {
-        let mut out = Self {
-            a: &a.data.0,
-            len: [0; N],
-            col: [[0; N]; N],
-        };
+impl SparsePattern {
+    fn refresh(&mut self, a: &Cov) {
+        let out = self;
+        out.len = [0; N];
         // Column-major storage: scanning it column by column fills each row in column order. A
         // bit mask of each column's non-zero rows first (branch-free), then its set bits.
         for (j, column) in a.data.0.iter().enumerate() {
@@ -216,15 +337,17 @@ impl<'a> SparseRows<'a> {
                 }
             }
         }
-        out
     }
+}
 
+impl Linearisation {
     /// Row i's non-zero entries (column k, a_ik).
     #[inline(always)]
     fn row(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
-        self.col[i][..self.len[i]].iter().map(move |&k| {
+        let a = &self.a.data.0;
+        self.rows.col[i][..self.rows.len[i]].iter().map(move |&k| {
             let k = usize::from(k);
-            (k, self.a[k][i])
+            (k, a[k][i])
         })
     }
 
@@ -238,6 +361,17 @@ impl<'a> SparseRows<'a> {
         }
         out
     }
+}
+
+/// [`propagate`] with a given A and optional dense part of Q (finds A's pattern first).
+pub fn propagate_covariance(
+    p: &mut Cov,
+    a: &Cov,
+    q_diag: &Vector,
+    q_extra: Option<&Cov>,
+    dt_s: f64,
+) {
+    propagate(p, &Linearisation::new(*a, q_extra.copied()), q_diag, dt_s);
 }
 
 /// The paper's covariance prediction, in place,
@@ -258,14 +392,9 @@ impl<'a> SparseRows<'a> {
 /// is q_k a_jk) and N × nnz otherwise. The last pass writes Y + Yᵀ into both triangles, so P stays
 /// exactly symmetric (and the rounding of A Z is symmetrised). At hover 41 of A's 529 entries are
 /// non-zero, about 110 in flight: 2 N × nnz ≈ 5 000 multiply-adds instead of 4 N³ ≈ 49 000.
-pub fn propagate_covariance(
-    p: &mut Cov,
-    a: &Cov,
-    q_diag: &Vector,
-    q_extra: Option<&Cov>,
-    dt_s: f64,
-) {
-    let rows = SparseRows::new(a);
+pub fn propagate(p: &mut Cov, lin: &Linearisation, q_diag: &Vector, dt_s: f64) {
+    let rows = lin;
+    let q_extra = lin.q_extra();
     let (h2, h3) = (dt_s / 2.0, dt_s / 3.0);
     // w[j] = column j of W; zt[k] = row k of Z (Z transposed, so that a row of A Z is a sum of
     // contiguous rows).
@@ -427,7 +556,8 @@ mod tests {
                     imu: Some(imu),
                     params: &params,
                 };
-                let (_, a, q_imu) = f_and_a(model, &hover_state(), &inputs, &noise);
+                let (_, lin) = Linearisation::at(model, &hover_state(), &inputs, &noise);
+                let (a, q_imu) = (lin.a, lin.q_extra().copied());
                 let q_diag = Vector::repeat(0.25);
                 let q = Cov::from_diagonal(&q_diag) + q_imu.unwrap_or_else(Cov::zeros);
                 let p = rng.spd(3.0);
@@ -479,7 +609,8 @@ mod tests {
         let (mut pf, mut pr) = (Cov::identity(), Cov::identity());
         let mut worst: f64 = 0.0;
         for k in 0..3000 {
-            let (_, a, _) = f_and_a(ProcessModel::Helicopter, &x, &inputs, &noise);
+            let (_, lin) = Linearisation::at(ProcessModel::Helicopter, &x, &inputs, &noise);
+            let a = lin.a;
             predict(
                 ProcessModel::Helicopter,
                 &mut x,

@@ -56,13 +56,31 @@ pub fn derivative_and_jacobian(
     p: &Parameters,
     on_ground: bool,
 ) -> (StateDerivative, StateJacobian) {
+    let mut a = StateJacobian::zeros();
+    let f = derivative_and_jacobian_into(x, u, p, on_ground, &mut a);
+    (f, a)
+}
+
+/// [`derivative_and_jacobian`] writing A into `a` (the filter keeps A in place: no 4 kB temporary
+/// to copy at every prediction). Returns F.
+pub fn derivative_and_jacobian_into(
+    x: &State23,
+    u: &Controls,
+    p: &Parameters,
+    on_ground: bool,
+    a: &mut StateJacobian,
+) -> StateDerivative {
     let xd: [Dual<N_STATES>; N_STATES] = core::array::from_fn(|i| Dual::var(x.0[i], i));
     let ua = u.to_array();
     let ud: [Dual<N_STATES>; N_CONTROLS] = core::array::from_fn(|i| Dual::cst(ua[i]));
     let fd = model::derivative_generic(&xd, &ud, p, on_ground);
-    let f = SVector::from_fn(|i, _| fd[i].re);
-    let a = SMatrix::from_fn(|i, j| fd[i].du[j]);
-    (f, a)
+    // Column-major: column j of A is ∂F/∂x_j, the j-th partial of every component.
+    for (j, column) in a.data.0.iter_mut().enumerate() {
+        for (v, fi) in column.iter_mut().zip(&fd) {
+            *v = fi.du[j];
+        }
+    }
+    SVector::from_fn(|i, _| fd[i].re)
 }
 
 /// A = ∂F/∂X (23×23), exact to rounding (forward-mode duals through [`derivative`]'s code).
