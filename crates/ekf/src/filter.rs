@@ -44,7 +44,8 @@ use crate::process::{
 };
 use crate::ring::Ring;
 use crate::update::{
-    all_finite, bound_diagonal, chi2_quantile, fuse, project_unit_quaternion, Cov, Outcome, Vector,
+    all_finite, bound_diagonal, chi2_quantile, fuse_buffered, project_unit_quaternion, Cov,
+    CovPair, Outcome, Vector,
 };
 
 /// A notch on the IMU channels.
@@ -195,25 +196,38 @@ impl Node {
 /// the measurement so that a replay replaces, not adds to, its count.
 type Outcomes = [Option<(Source, Outcome)>; 2];
 
-/// The estimator.
-pub struct Filter {
+/// The estimate being updated: the state and its covariance (in two buffers, so that an update
+/// writes the posterior into the spare one and a refused update leaves the prior in place).
+struct Estimate {
+    x: State23,
+    p: CovPair,
+}
+
+/// What the updates need besides the estimate: the configuration, the variance bounds, and the
+/// references the aids are measured against. Kept apart from the estimate so that an update borrows
+/// both at once, and works on the filter's own estimate in place.
+struct Aiding {
     cfg: EkfConfig,
-    q_density: Vector,
     p_min: Vector,
     p_max: Vector,
-    x: State23,
-    p: Cov,
+    gps_frame: Option<LocalNed>,
+    baro_reference_m: Option<f64>,
+    mag_reference: Option<Vector3<f64>>,
+}
+
+/// The estimator.
+pub struct Filter {
+    aiding: Aiding,
+    q_density: Vector,
+    est: Estimate,
     /// [`Self::history_capacity`] nodes reserved at construction; never grows, nodes are
     /// rewritten in place.
     history: Ring<Node>,
     stats: [SourceStats; 6],
-    gps_frame: Option<LocalNed>,
-    baro_reference_m: Option<f64>,
     /// Barometer readings on the gear before the first lift-off: their sum and count.
     baro_on_ground: (f64, u32),
     /// The landing switches have opened at least once since initialisation.
     lifted_off: bool,
-    mag_reference: Option<Vector3<f64>>,
     notches: ImuNotches,
     non_finite_resets: u64,
     /// Sums of the samples collected before initialisation: (count, Σf, Σω, Σmag, mag count).
@@ -239,24 +253,28 @@ impl Filter {
         let history_cap = Self::history_capacity(&cfg);
         Self {
             q_density: sq(&cfg.q_sigma),
-            p_min: sq(&cfg.p_min_sigma),
-            p_max: sq(&cfg.p_max_sigma),
-            x: State23::default(),
-            p: Cov::from_diagonal(&sq(&cfg.p0_sigma)),
+            est: Estimate {
+                x: State23::default(),
+                p: CovPair::new(Cov::from_diagonal(&sq(&cfg.p0_sigma))),
+            },
             history: Ring::new(history_cap, Node::blank),
             stats: [SourceStats::default(); 6],
-            gps_frame: None,
-            baro_reference_m: None,
             baro_on_ground: (0.0, 0),
             lifted_off: false,
-            mag_reference: cfg.mag_reference_ned_t,
             notches,
             non_finite_resets: 0,
             init: (0, Vector3::zeros(), Vector3::zeros(), Vector3::zeros(), 0),
             gyro_repeat: (Vector3::repeat(f64::NAN), 0),
             gyro_failures: 0,
             lin: Linearisation::empty(),
-            cfg,
+            aiding: Aiding {
+                p_min: sq(&cfg.p_min_sigma),
+                p_max: sq(&cfg.p_max_sigma),
+                gps_frame: None,
+                baro_reference_m: None,
+                mag_reference: cfg.mag_reference_ned_t,
+                cfg,
+            },
         }
     }
 
@@ -277,12 +295,12 @@ impl Filter {
 
     /// The current estimate (after every aid fused so far).
     pub fn state(&self) -> &State23 {
-        &self.x
+        &self.est.x
     }
 
     /// Its covariance.
     pub fn covariance(&self) -> &Cov {
-        &self.p
+        self.est.p.current()
     }
 
     /// Whether the filter has been initialised (first IMU sample seen).
@@ -324,16 +342,17 @@ impl Filter {
 
     /// The local NED frame (origin at the first good GPS fix), once there is one.
     pub fn gps_frame(&self) -> Option<&LocalNed> {
-        self.gps_frame.as_ref()
+        self.aiding.gps_frame.as_ref()
     }
 
     /// Whether the estimate is fit to fly on: finite, and its attitude and velocity uncertainty small.
     pub fn healthy(&self) -> bool {
-        let finite = all_finite(self.x.0.as_slice()) && all_finite(self.p.as_slice());
+        let p = self.est.p.current();
+        let finite = all_finite(self.est.x.0.as_slice()) && all_finite(p.as_slice());
         finite
             && self.initialized()
-            && (s::Q0..=s::Q3).all(|i| self.p[(i, i)] < 0.01)
-            && (s::U..=s::W).all(|i| self.p[(i, i)] < 4.0)
+            && (s::Q0..=s::Q3).all(|i| p[(i, i)] < 0.01)
+            && (s::U..=s::W).all(|i| p[(i, i)] < 4.0)
     }
 
     /// One IMU-synchronous step at `t_s`: predicts from the previous step with the inputs applied
@@ -372,7 +391,7 @@ impl Filter {
                     *nm += 1;
                 }
             }
-            if *n < self.cfg.init_samples.max(1) {
+            if *n < self.aiding.cfg.init_samples.max(1) {
                 return;
             }
             let mean = ImuSample {
@@ -405,26 +424,28 @@ impl Filter {
         let earliest = self.file_aids(aids.iter().filter(before_now), t_s, kept_from);
         // The newest interval's linearisation, from its first sub-step (in the replay, if any).
         self.lin.clear();
-        let (mut x, mut p, from_t) = match earliest {
+        // The estimate is updated in place (the replay, if any, leaves it at its end).
+        let from_t = match earliest {
             Some(k) => self.replay_from(k),
-            None => {
-                let t = self.history.back().map_or(t_s, |n| {
-                    n.aids.last().map_or(n.t_s, |(a, _)| a.t_s.max(n.t_s))
-                });
-                (self.x, self.p, t)
-            }
+            None => self.history.back().map_or(t_s, |n| {
+                n.aids.last().map_or(n.t_s, |(a, _)| a.t_s.max(n.t_s))
+            }),
         };
         if let Some(last) = self.history.back() {
-            let (cfg, q) = (&self.cfg, &self.q_density);
-            Self::predict_node(cfg, q, &mut self.lin, &mut x, &mut p, last, from_t, t_s);
+            let (cfg, q, est) = (&self.aiding.cfg, &self.q_density, &mut self.est);
+            let (x, p) = (&mut est.x, est.p.current_mut());
+            Self::predict_node(cfg, q, &mut self.lin, x, p, last, from_t, t_s);
         }
+        let gyro_stuck = self.gyro_stuck();
         let outcomes = match imu {
-            Some(sample) => self.fuse_imu(&mut x, &mut p, &sample, &controls, on_ground),
+            Some(sample) => {
+                let est = &mut self.est;
+                self.aiding
+                    .fuse_imu(est, &sample, &controls, on_ground, gyro_stuck)
+            }
             None => [None, None],
         };
         self.record(&[None, None], &outcomes);
-        self.x = x;
-        self.p = p;
         self.push_node(t_s, controls, on_ground, imu);
         if let Some(node) = self.history.back_mut() {
             node.imu_outcomes = outcomes;
@@ -445,7 +466,7 @@ impl Filter {
             Aid::Mag(m) => Some(m),
             _ => None,
         });
-        let yaw = match (self.mag_reference, mag_b) {
+        let yaw = match (self.aiding.mag_reference, mag_b) {
             (Some(reference), Some(m_b)) => {
                 // Heading: the horizontal field measured (tilt removed) against the reference's.
                 let m_level = tilt * m_b;
@@ -454,15 +475,17 @@ impl Filter {
             _ => 0.0,
         };
         let q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
-        if self.mag_reference.is_none() {
-            self.mag_reference = mag_b.map(|m| q * m);
+        if self.aiding.mag_reference.is_none() {
+            self.aiding.mag_reference = mag_b.map(|m| q * m);
         }
-        self.x = State23::default();
-        self.x.set_quaternion(q);
-        self.x.set_rates(imu.omega_b_radps);
+        let x = &mut self.est.x;
+        *x = State23::default();
+        x.set_quaternion(q);
+        x.set_rates(imu.omega_b_radps);
         if on_ground {
             for i in [s::U, s::V, s::W, s::P, s::QR, s::R] {
-                self.p[(i, i)] = self.p[(i, i)].min(0.01);
+                let p = self.est.p.current_mut();
+                p[(i, i)] = p[(i, i)].min(0.01);
             }
         }
     }
@@ -471,8 +494,8 @@ impl Filter {
         // Full: the oldest node's slot is rewritten (the ring never grows, nothing is moved).
         if let Some(node) = self.history.push_back_slot() {
             node.t_s = t_s;
-            node.x = self.x;
-            node.p = self.p;
+            node.x = self.est.x;
+            node.p = *self.est.p.current();
             node.controls = controls;
             node.on_ground = on_ground;
             node.imu = imu;
@@ -482,7 +505,7 @@ impl Filter {
         while self
             .history
             .front()
-            .is_some_and(|n| t_s - n.t_s > self.cfg.history_s)
+            .is_some_and(|n| t_s - n.t_s > self.aiding.cfg.history_s)
             && self.history.len() > 1
         {
             self.history.pop_front();
@@ -523,17 +546,6 @@ impl Filter {
         advance(x, p, &f, lin, q_density, dt_s);
     }
 
-    fn gate(&self, source: Source, dof: usize) -> f64 {
-        chi2_quantile(
-            dof,
-            self.cfg
-                .gate_probability
-                .get(source.index())
-                .copied()
-                .unwrap_or(0.999),
-        )
-    }
-
     /// Replaces a measurement's previous outcomes (if it was fused before a replay) by its new ones.
     fn record(&mut self, old: &Outcomes, new: &Outcomes) {
         for (entries, delta) in [(old, -1i64), (new, 1i64)] {
@@ -549,114 +561,6 @@ impl Filter {
         }
     }
 
-    fn fuse_imu(
-        &self,
-        x: &mut State23,
-        p: &mut Cov,
-        imu: &ImuSample,
-        controls: &Controls,
-        on_ground: bool,
-    ) -> Outcomes {
-        if self.cfg.process_model != ProcessModel::Helicopter {
-            return [None, None]; // the kinematic model takes the IMU as its input
-        }
-        let (y, c) = aids::accel(x, controls, &self.cfg.params, on_ground);
-        let r = Vector3::repeat(self.cfg.accel_sigma_mps2.powi(2));
-        let accel = self.fuse3(x, p, &(imu.f_b_mps2 - y), &c, &r, Source::Accel);
-        if self.gyro_stuck() {
-            return [Some((Source::Accel, accel)), None];
-        }
-        let (y, c) = aids::gyro(x);
-        let r = Vector3::repeat(self.cfg.gyro_sigma_radps.powi(2));
-        let gyro = self.fuse3(x, p, &(imu.omega_b_radps - y), &c, &r, Source::Gyro);
-        [Some((Source::Accel, accel)), Some((Source::Gyro, gyro))]
-    }
-
-    fn fuse3(
-        &self,
-        x: &mut State23,
-        p: &mut Cov,
-        nu: &Vector3<f64>,
-        c: &SMatrix<f64, 3, 23>,
-        r: &Vector3<f64>,
-        source: Source,
-    ) -> Outcome {
-        let out = fuse(&mut x.0, p, nu, c, r, self.gate(source, 3));
-        if matches!(out, Outcome::Fused { .. }) {
-            x.normalize_quaternion();
-            project_quaternion(x, p);
-            bound_diagonal(p, &self.p_min, &self.p_max);
-        }
-        out
-    }
-
-    /// Fuses one aid into (x, p) at the state's current time.
-    fn fuse_aid(&mut self, x: &mut State23, p: &mut Cov, aid: &Aid) -> Outcomes {
-        match *aid {
-            Aid::Mag(m_b) => {
-                let Some(reference) = self.mag_reference else {
-                    return [None, None];
-                };
-                let (y, c) = aids::mag(x, &reference);
-                let r = Vector3::repeat(self.cfg.mag_sigma_t.powi(2));
-                [
-                    Some((
-                        Source::Mag,
-                        self.fuse3(x, p, &(m_b - y), &c, &r, Source::Mag),
-                    )),
-                    None,
-                ]
-            }
-            Aid::Baro(alt_m) => {
-                // The reference makes the first reading the current altitude estimate.
-                let reference = *self.baro_reference_m.get_or_insert(alt_m + x.0[s::Z]);
-                let (y, c) = aids::baro(x);
-                let nu = SVector::<f64, 1>::new(alt_m - reference - y[0]);
-                let r = SVector::<f64, 1>::new(self.cfg.baro_sigma_m.powi(2));
-                let out = fuse(&mut x.0, p, &nu, &c, &r, self.gate(Source::Baro, 1));
-                if matches!(out, Outcome::Fused { .. }) {
-                    bound_diagonal(p, &self.p_min, &self.p_max);
-                }
-                [Some((Source::Baro, out)), None]
-            }
-            Aid::Gps {
-                ecef_m,
-                ecef_vel_mps,
-                p_acc_m,
-                s_acc_mps,
-                fix_ok,
-            } => {
-                let accurate = p_acc_m <= self.cfg.gps_max_p_acc_m; // false for NaN
-                if !fix_ok || !accurate {
-                    return [None, None];
-                }
-                // The local frame's origin: chosen so that the first fix lands on the current
-                // position estimate (at start-up, 0: the take-off point).
-                if self.gps_frame.is_none() {
-                    let first = LocalNed::new(ecef_m);
-                    self.gps_frame = Some(LocalNed::new(first.to_ecef(-x.position())));
-                }
-                let Some(frame) = self.gps_frame else {
-                    return [None, None];
-                };
-                let pos = frame.position(ecef_m);
-                let vel = frame.velocity(ecef_vel_mps);
-                let sp = p_acc_m.max(self.cfg.gps_pos_sigma_min_m);
-                let sv = s_acc_mps.max(self.cfg.gps_vel_sigma_min_mps);
-                let (y, c) = aids::gps_pos(x);
-                let r = Vector3::repeat(sp * sp);
-                let pos_out = self.fuse3(x, p, &(pos - y), &c, &r, Source::GpsPos);
-                let (y, c) = aids::gps_vel(x);
-                let r = Vector3::repeat(sv * sv);
-                let vel_out = self.fuse3(x, p, &(vel - y), &c, &r, Source::GpsVel);
-                [
-                    Some((Source::GpsPos, pos_out)),
-                    Some((Source::GpsVel, vel_out)),
-                ]
-            }
-        }
-    }
-
     /// How many of the oldest nodes [`Self::push_node`] at `t_s` will drop (the ring full, then
     /// the nodes older than `history_s`).
     fn nodes_dropped_by_push(&self, t_s: f64) -> usize {
@@ -664,7 +568,7 @@ impl Filter {
         while self
             .history
             .get(n)
-            .is_some_and(|node| t_s - node.t_s > self.cfg.history_s)
+            .is_some_and(|node| t_s - node.t_s > self.aiding.cfg.history_s)
         {
             n += 1;
         }
@@ -677,9 +581,7 @@ impl Filter {
             return;
         };
         if let Some(k) = self.file_aids(new, now, 0) {
-            let (x, p, _) = self.replay_from(k);
-            self.x = x;
-            self.p = p;
+            self.replay_from(k);
         }
     }
 
@@ -744,30 +646,35 @@ impl Filter {
         let (sum, n) = &mut self.baro_on_ground;
         *sum += alt_m;
         *n += 1;
-        self.baro_reference_m = Some(*sum / f64::from(*n));
+        self.aiding.baro_reference_m = Some(*sum / f64::from(*n));
     }
 
     /// Re-runs the filter from node `k` through the newest node's aids with every input and
-    /// measurement of the history; returns the state, its covariance and its time (the newest
-    /// node's last aid, or the node itself), and leaves in `self.lin` the newest interval's
-    /// linearisation (if its integration has started).
-    fn replay_from(&mut self, k: usize) -> (State23, Cov, f64) {
+    /// measurement of the history, in the estimate itself (which it starts from node `k`'s state
+    /// and covariance); returns the estimate's time (the newest node's last aid, or the node
+    /// itself), and leaves in `self.lin` the newest interval's linearisation (if its integration
+    /// has started).
+    fn replay_from(&mut self, k: usize) -> f64 {
         let Some(start) = self.history.get(k) else {
-            return (self.x, self.p, self.time_s().unwrap_or(0.0));
+            return self.time_s().unwrap_or(0.0);
         };
-        let (mut x, mut p) = (start.x, start.p);
+        self.est.x = start.x;
+        self.est.p.set(&start.p);
         let last = self.history.len() - 1;
         let mut t = start.t_s;
-        // By index, the nodes in place (a node is several kB): nothing here is copied or allocated.
+        let gyro_stuck = self.gyro_stuck();
+        // By index, the nodes in place (a node is several kB): nothing here is copied or allocated
+        // but the state and covariance each replayed node records.
         for i in k..=last {
             t = self.history[i].t_s;
             self.lin.clear(); // a new interval: linearised at its first sub-step
             for j in 0..self.history[i].aids.len() {
                 let (aid, old) = self.history[i].aids[j];
-                let (cfg, q, node) = (&self.cfg, &self.q_density, &self.history[i]);
-                Self::predict_node(cfg, q, &mut self.lin, &mut x, &mut p, node, t, aid.t_s);
+                let (cfg, q, node) = (&self.aiding.cfg, &self.q_density, &self.history[i]);
+                let (x, p) = (&mut self.est.x, self.est.p.current_mut());
+                Self::predict_node(cfg, q, &mut self.lin, x, p, node, t, aid.t_s);
                 t = aid.t_s;
-                let new = self.fuse_aid(&mut x, &mut p, &aid.aid);
+                let new = self.aiding.fuse_aid(&mut self.est, &aid.aid);
                 self.record(&old, &new);
                 self.history[i].aids[j].1 = new;
             }
@@ -775,29 +682,36 @@ impl Filter {
                 let (controls, on_ground) = (self.history[i].controls, self.history[i].on_ground);
                 let next = &self.history[i + 1];
                 let (next_t, next_imu, old) = (next.t_s, next.imu, next.imu_outcomes);
-                let (cfg, q, node) = (&self.cfg, &self.q_density, &self.history[i]);
-                Self::predict_node(cfg, q, &mut self.lin, &mut x, &mut p, node, t, next_t);
+                let (cfg, q, node) = (&self.aiding.cfg, &self.q_density, &self.history[i]);
+                let (x, p) = (&mut self.est.x, self.est.p.current_mut());
+                Self::predict_node(cfg, q, &mut self.lin, x, p, node, t, next_t);
                 if let Some(imu) = next_imu {
-                    let new = self.fuse_imu(&mut x, &mut p, &imu, &controls, on_ground);
+                    let est = &mut self.est;
+                    let new = self
+                        .aiding
+                        .fuse_imu(est, &imu, &controls, on_ground, gyro_stuck);
                     self.record(&old, &new);
                     self.history[i + 1].imu_outcomes = new;
                 }
-                self.history[i + 1].x = x;
-                self.history[i + 1].p = p;
+                let next = &mut self.history[i + 1];
+                next.x = self.est.x;
+                next.p = *self.est.p.current();
             }
         }
-        (x, p, t)
+        t
     }
 
     /// A non-finite estimate is never used: re-initialise from the last IMU sample.
     fn guard(&mut self, t_s: f64) {
-        if all_finite(self.x.0.as_slice()) && all_finite(self.p.as_slice()) {
+        let p = self.est.p.current();
+        if all_finite(self.est.x.0.as_slice()) && all_finite(p.as_slice()) {
             return;
         }
         self.non_finite_resets += 1;
         let imu = self.history.back().and_then(|n| n.imu);
         let sq = |v: &Vector| v.map(|s| s * s);
-        self.p = Cov::from_diagonal(&sq(&self.cfg.p0_sigma));
+        let p0 = Cov::from_diagonal(&sq(&self.aiding.cfg.p0_sigma));
+        self.est.p.set(&p0);
         self.history.clear();
         if let Some(sample) = imu {
             self.initialize(t_s, &sample, &[], false);
@@ -859,6 +773,132 @@ impl EkfConfig {
             }],
             imu_rate_hz: 75.0,
             init_samples: 38,
+        }
+    }
+}
+
+impl Aiding {
+    fn gate(&self, source: Source, dof: usize) -> f64 {
+        chi2_quantile(
+            dof,
+            self.cfg
+                .gate_probability
+                .get(source.index())
+                .copied()
+                .unwrap_or(0.999),
+        )
+    }
+
+    /// The IMU sample as the helicopter model's measurement: the accelerometer, then the gyro
+    /// (unless it is stuck).
+    fn fuse_imu(
+        &self,
+        est: &mut Estimate,
+        imu: &ImuSample,
+        controls: &Controls,
+        on_ground: bool,
+        gyro_stuck: bool,
+    ) -> Outcomes {
+        if self.cfg.process_model != ProcessModel::Helicopter {
+            return [None, None]; // the kinematic model takes the IMU as its input
+        }
+        let (y, c) = aids::accel(&est.x, controls, &self.cfg.params, on_ground);
+        let r = Vector3::repeat(self.cfg.accel_sigma_mps2.powi(2));
+        let accel = self.fuse3(est, &(imu.f_b_mps2 - y), &c, &r, Source::Accel);
+        if gyro_stuck {
+            return [Some((Source::Accel, accel)), None];
+        }
+        let (y, c) = aids::gyro(&est.x);
+        let r = Vector3::repeat(self.cfg.gyro_sigma_radps.powi(2));
+        let gyro = self.fuse3(est, &(imu.omega_b_radps - y), &c, &r, Source::Gyro);
+        [Some((Source::Accel, accel)), Some((Source::Gyro, gyro))]
+    }
+
+    fn fuse3(
+        &self,
+        est: &mut Estimate,
+        nu: &Vector3<f64>,
+        c: &SMatrix<f64, 3, 23>,
+        r: &Vector3<f64>,
+        source: Source,
+    ) -> Outcome {
+        let out = fuse_buffered(&mut est.x.0, &mut est.p, nu, c, r, self.gate(source, 3));
+        if matches!(out, Outcome::Fused { .. }) {
+            est.x.normalize_quaternion();
+            let p = est.p.current_mut();
+            project_quaternion(&est.x, p);
+            bound_diagonal(p, &self.p_min, &self.p_max);
+        }
+        out
+    }
+
+    /// Fuses one aid into the estimate at the state's current time.
+    fn fuse_aid(&mut self, est: &mut Estimate, aid: &Aid) -> Outcomes {
+        let x = &est.x;
+        match *aid {
+            Aid::Mag(m_b) => {
+                let Some(reference) = self.mag_reference else {
+                    return [None, None];
+                };
+                let (y, c) = aids::mag(x, &reference);
+                let r = Vector3::repeat(self.cfg.mag_sigma_t.powi(2));
+                [
+                    Some((
+                        Source::Mag,
+                        self.fuse3(est, &(m_b - y), &c, &r, Source::Mag),
+                    )),
+                    None,
+                ]
+            }
+            Aid::Baro(alt_m) => {
+                // The reference makes the first reading the current altitude estimate.
+                let reference = *self.baro_reference_m.get_or_insert(alt_m + x.0[s::Z]);
+                let (y, c) = aids::baro(x);
+                let nu = SVector::<f64, 1>::new(alt_m - reference - y[0]);
+                let r = SVector::<f64, 1>::new(self.cfg.baro_sigma_m.powi(2));
+                let gate = self.gate(Source::Baro, 1);
+                let out = fuse_buffered(&mut est.x.0, &mut est.p, &nu, &c, &r, gate);
+                if matches!(out, Outcome::Fused { .. }) {
+                    bound_diagonal(est.p.current_mut(), &self.p_min, &self.p_max);
+                }
+                [Some((Source::Baro, out)), None]
+            }
+            Aid::Gps {
+                ecef_m,
+                ecef_vel_mps,
+                p_acc_m,
+                s_acc_mps,
+                fix_ok,
+            } => {
+                let accurate = p_acc_m <= self.cfg.gps_max_p_acc_m; // false for NaN
+                if !fix_ok || !accurate {
+                    return [None, None];
+                }
+                // The local frame's origin: chosen so that the first fix lands on the current
+                // position estimate (at start-up, 0: the take-off point).
+                if self.gps_frame.is_none() {
+                    let first = LocalNed::new(ecef_m);
+                    self.gps_frame = Some(LocalNed::new(first.to_ecef(-x.position())));
+                }
+                let Some(frame) = self.gps_frame else {
+                    return [None, None];
+                };
+                let x = &est.x;
+                let pos = frame.position(ecef_m);
+                let vel = frame.velocity(ecef_vel_mps);
+                let sp = p_acc_m.max(self.cfg.gps_pos_sigma_min_m);
+                let sv = s_acc_mps.max(self.cfg.gps_vel_sigma_min_mps);
+                let (y, c) = aids::gps_pos(x);
+                let r = Vector3::repeat(sp * sp);
+                let pos_out = self.fuse3(est, &(pos - y), &c, &r, Source::GpsPos);
+                let (y, c) = aids::gps_vel(&est.x);
+                let r = Vector3::repeat(sv * sv);
+                let vel_out = self.fuse3(est, &(vel - y), &c, &r, Source::GpsVel);
+                [
+                    Some((Source::GpsPos, pos_out)),
+                    Some((Source::GpsVel, vel_out)),
+                ]
+            }
         }
     }
 }

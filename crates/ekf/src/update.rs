@@ -54,7 +54,8 @@
 //! upper triangle and the columns of C are read); no averaging is needed.
 //! **Positive definiteness** is kept three ways: the Joseph form (a sum of two positive semi-definite
 //! terms, so round-off cannot make P indefinite as `(I − KC) P` can), a refused update when a
-//! component's s is not positive (or S is not positive definite), and bounds on the diagonal
+//! component's s is not positive (or S is not positive definite, or the result is not finite: the
+//! prior is then left as it was, see [`CovPair`]), and bounds on the diagonal
 //! ([`bound_diagonal`]: a floor keeps every state correctable, a ceiling keeps an unobserved state
 //! from growing without limit).
 
@@ -147,9 +148,95 @@ pub fn fuse<const M: usize>(
     r: &SVector<f64, M>,
     gate: f64,
 ) -> Outcome {
+    // The prior is copied, the posterior written over `p`, and the copy put back unless fused.
+    let prior = *p;
+    let out = update(x, &prior, p, nu, c, r, gate);
+    if !matches!(out, Outcome::Fused { .. }) {
+        *p = prior;
+    }
+    out
+}
+
+/// Two covariance buffers: the current covariance and a scratch one.
+///
+/// An update reads the prior from one and writes the posterior into the other, which then becomes
+/// the current one ([`fuse_buffered`]). A refused update therefore leaves the current covariance as
+/// it was, without the 4 kB copy [`fuse`] takes to be able to restore it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CovPair {
+    bufs: [Cov; 2],
+    current: usize,
+}
+
+impl CovPair {
+    /// `p` as the current covariance.
+    pub fn new(p: Cov) -> Self {
+        Self {
+            bufs: [p, p],
+            current: 0,
+        }
+    }
+
+    /// The current covariance.
+    pub fn current(&self) -> &Cov {
+        &self.bufs[self.current & 1]
+    }
+
+    /// The current covariance, to change in place (predictions, projections, bounds).
+    pub fn current_mut(&mut self) -> &mut Cov {
+        &mut self.bufs[self.current & 1]
+    }
+
+    /// Makes `p` the current covariance.
+    pub fn set(&mut self, p: &Cov) {
+        *self.current_mut() = *p;
+    }
+
+    /// The current covariance and the scratch one.
+    fn split(&mut self) -> (&Cov, &mut Cov) {
+        let [a, b] = &mut self.bufs;
+        if self.current & 1 == 0 {
+            (a, b)
+        } else {
+            (b, a)
+        }
+    }
+}
+
+/// [`fuse`] with the covariance in a [`CovPair`]: the posterior is written into the scratch
+/// buffer, which becomes the current one when the measurement is fused. No copy of P is taken.
+pub fn fuse_buffered<const M: usize>(
+    x: &mut Vector,
+    p: &mut CovPair,
+    nu: &SVector<f64, M>,
+    c: &SMatrix<f64, M, N>,
+    r: &SVector<f64, M>,
+    gate: f64,
+) -> Outcome {
+    let (prior, posterior) = p.split();
+    let out = update(x, prior, posterior, nu, c, r, gate);
+    if matches!(out, Outcome::Fused { .. }) {
+        p.current ^= 1;
+    }
+    out
+}
+
+/// The update of [`fuse`] from `prior` into `posterior`: `prior` is only read; `posterior` is
+/// wholly written when the measurement is fused, and may be partly written otherwise. `x` is
+/// restored on anything but `Fused`.
+fn update<const M: usize>(
+    x: &mut Vector,
+    prior: &Cov,
+    posterior: &mut Cov,
+    nu: &SVector<f64, M>,
+    c: &SMatrix<f64, M, N>,
+    r: &SVector<f64, M>,
+    gate: f64,
+) -> Outcome {
     if !(all_finite(nu.as_slice()) && all_finite(c.as_slice()) && all_finite(r.as_slice())) {
         return Outcome::Invalid;
     }
+    let p = prior;
     let rows: [SparseRow; M] = core::array::from_fn(|m| SparseRow::new(c, m));
     // The gate on the whole vector: S = C P Cᵀ + R over C's non-zero columns.
     let pct: [[f64; N]; M] = core::array::from_fn(|m| rows[m].times(p));
@@ -162,21 +249,24 @@ pub fn fuse<const M: usize>(
     if nis > gate {
         return Outcome::Gated { nis };
     }
-    // In place, with a copy to restore if a component or the result turns out unusable.
-    let (x0, p0) = (*x, *p);
-    if sequential(x, p, &x0, &rows, &pct[0], nu, r) {
+    // The prior stays as it is: nothing to restore if a component or the result is unusable.
+    let x0 = *x;
+    if sequential(x, prior, posterior, &x0, &rows, &pct[0], nu, r) {
         Outcome::Fused { nis }
     } else {
         *x = x0;
-        *p = p0;
         Outcome::Invalid
     }
 }
 
-/// The components one by one into (`x`, `p`), with the same C (not relinearised); `x0` is the prior
-/// state, `pc0` = P c₀ᵀ. False if a component's s is not positive or the result not finite.
+/// The components one by one into `x` and, from `prior`, into `p` (the first component reads
+/// `prior` and writes `p`, the others work on `p` in place), with the same C (not relinearised);
+/// `x0` is the prior state, `pc0` = P c₀ᵀ. False if a component's s is not positive or the result
+/// not finite (`p` is then partly written; `prior` is never).
+#[allow(clippy::too_many_arguments)]
 fn sequential<const M: usize>(
     x: &mut Vector,
+    prior: &Cov,
     p: &mut Cov,
     x0: &Vector,
     rows: &[SparseRow; M],
@@ -197,7 +287,11 @@ fn sequential<const M: usize>(
         for (xi, ki) in x.iter_mut().zip(&k) {
             *xi += ki * nu_m;
         }
-        joseph_scalar(p, row, &pc, &k, r[m]);
+        if m == 0 {
+            joseph_scalar(Some(prior), p, row, &pc, &k, r[m]);
+        } else {
+            joseph_scalar(None, p, row, &pc, &k, r[m]);
+        }
     }
     all_finite(x.as_slice()) && all_finite(p.as_slice())
 }
@@ -247,22 +341,46 @@ fn normalised_innovation_squared<const M: usize>(
 /// In exact arithmetic A cᵀ = r k (so the second correction vanishes: P⁺ = A, the short form);
 /// d = r k − A cᵀ, computed from the rounded entries of A, is the round-off that the Joseph form's
 /// right factor (I − k c)ᵀ removes.
-fn joseph_scalar(p: &mut Cov, row: &SparseRow, pc: &[f64; N], k: &[f64; N], r: f64) {
-    let cols = &mut p.data.0;
+///
+/// From `prior` into `p` when `prior` is given (every entry of `p` is written), else in place.
+fn joseph_scalar(
+    prior: Option<&Cov>,
+    p: &mut Cov,
+    row: &SparseRow,
+    pc: &[f64; N],
+    k: &[f64; N],
+    r: f64,
+) {
     // d = r k − A cᵀ, A cᵀ from the rounded entries of A in C's columns.
     let mut ac = [0.0; N];
+    let source = prior.unwrap_or(p);
     for (j, c) in row.entries() {
         let pcj = pc[j];
-        for ((a, v), ki) in ac.iter_mut().zip(&cols[j]).zip(k) {
+        for ((a, v), ki) in ac.iter_mut().zip(&source.data.0[j]).zip(k) {
             *a += c * (v - ki * pcj);
         }
     }
     let d: [f64; N] = core::array::from_fn(|i| r * k[i] - ac[i]);
-    for (j, col) in cols.iter_mut().enumerate() {
-        let (pcj, kj) = (pc[j], k[j]);
-        let l = j + 1;
-        for ((v, ki), di) in col[..l].iter_mut().zip(&k[..l]).zip(&d[..l]) {
-            *v = (*v - ki * pcj) + di * kj;
+    let cols = &mut p.data.0;
+    match prior {
+        Some(prior) => {
+            for (j, (col, src)) in cols.iter_mut().zip(&prior.data.0).enumerate() {
+                let (pcj, kj) = (pc[j], k[j]);
+                let l = j + 1;
+                let entries = col[..l].iter_mut().zip(&src[..l]);
+                for ((v, a), (ki, di)) in entries.zip(k[..l].iter().zip(&d[..l])) {
+                    *v = (a - ki * pcj) + di * kj;
+                }
+            }
+        }
+        None => {
+            for (j, col) in cols.iter_mut().enumerate() {
+                let (pcj, kj) = (pc[j], k[j]);
+                let l = j + 1;
+                for ((v, ki), di) in col[..l].iter_mut().zip(&k[..l]).zip(&d[..l]) {
+                    *v = (*v - ki * pcj) + di * kj;
+                }
+            }
         }
     }
     mirror_upper(cols);
@@ -779,6 +897,52 @@ pub(crate) mod tests {
         );
         assert_eq!(out, Outcome::Gated { nis: 50.0 });
         assert_eq!((x, p), before);
+    }
+
+    #[test]
+    fn the_buffered_update_equals_the_copying_one_and_a_refused_one_leaves_the_prior() {
+        let bits = |p: &Cov| p.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let mut rng = Rng(21);
+        for _ in 0..50 {
+            let (p0, c, r, nu, x0) = random_case::<3>(&mut rng, &[0, 4, 7, 8, 15, 22]);
+            let (mut x, mut p) = (x0, p0);
+            let (mut xb, mut pair) = (x0, CovPair::new(p0));
+            let a = fuse(&mut x, &mut p, &nu, &c, &r, f64::INFINITY);
+            let b = fuse_buffered(&mut xb, &mut pair, &nu, &c, &r, f64::INFINITY);
+            assert!(matches!(a, Outcome::Fused { .. }));
+            assert_eq!((a, x), (b, xb));
+            assert_eq!(
+                bits(&p),
+                bits(pair.current()),
+                "the same posterior, bit for bit"
+            );
+            // The next update reads the posterior: the buffers swapped roles.
+            let (mut x2, mut p2) = (x, p);
+            let a = fuse(&mut x2, &mut p2, &nu, &c, &r, f64::INFINITY);
+            let b = fuse_buffered(&mut xb, &mut pair, &nu, &c, &r, f64::INFINITY);
+            assert_eq!((a, x2), (b, xb));
+            assert_eq!(bits(&p2), bits(pair.current()));
+        }
+        // A NaN outside C's columns passes the gate (S does not read it), so the components are
+        // fused and write the scratch buffer; the non-finite result is refused, and the current
+        // covariance is the prior, bit for bit.
+        let (mut p0, c, r, nu, x0) = random_case::<3>(&mut rng, &[0, 4, 7]);
+        p0[(12, 13)] = f64::NAN;
+        p0[(13, 12)] = f64::NAN;
+        let (mut x, mut pair) = (x0, CovPair::new(p0));
+        let before = bits(pair.current());
+        assert_eq!(
+            fuse_buffered(&mut x, &mut pair, &nu, &c, &r, f64::INFINITY),
+            Outcome::Invalid
+        );
+        assert_eq!(bits(pair.current()), before);
+        assert_eq!(x, x0);
+        let mut p = p0;
+        assert_eq!(
+            fuse(&mut x, &mut p, &nu, &c, &r, f64::INFINITY),
+            Outcome::Invalid
+        );
+        assert_eq!(bits(&p), before);
     }
 
     #[test]
