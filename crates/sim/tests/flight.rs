@@ -134,3 +134,49 @@ fn the_same_seed_flies_the_same_and_the_link_replays_to_the_same_estimate() {
     assert_eq!(pins.crc_errors, 0);
     assert!(pins.frames_decoded >= 2990, "{pins}");
 }
+
+/// The committed change indication (as PX4's EKF2 keeps one): the 40 s hover's estimate (seed 1),
+/// one row a second, through the whole chain — the simulator, the firmware core, the link, the
+/// decoder, the filter and the controller. Any numeric change anywhere in that chain shows in this
+/// file's diff. After a deliberate change, regenerate it:
+/// `HELI_UPDATE_CHANGE_INDICATION=1 cargo test -p heli-sim --test flight change_indication`.
+const CHANGE_INDICATION: &str = "tests/data/hover-40s-seed1-estimate.csv";
+
+#[test]
+fn the_hover_estimate_matches_the_committed_change_indication() {
+    let dir = out_dir("change-indication");
+    let (result, _) = hover(&dir, 1);
+    assert_eq!(result.crc_errors, 0);
+    let estimate = std::fs::read_to_string(dir.join("estimate.csv")).expect("estimate.csv");
+    // The header and every 75th frame (1 Hz).
+    let sampled: String = estimate
+        .lines()
+        .enumerate()
+        .filter(|(k, _)| *k == 0 || (k - 1) % 75 == 0)
+        .map(|(_, line)| format!("{line}\n"))
+        .collect();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(CHANGE_INDICATION);
+    if std::env::var_os("HELI_UPDATE_CHANGE_INDICATION").is_some() {
+        std::fs::write(&path, &sampled).expect("write the change indication");
+    }
+    let committed = std::fs::read_to_string(&path).unwrap_or_default();
+    if committed != sampled {
+        let new = dir.join("estimate-1hz.csv");
+        std::fs::write(&new, &sampled).expect("write the new estimate");
+        let first = committed
+            .lines()
+            .zip(sampled.lines())
+            .position(|(a, b)| a != b)
+            .map_or(
+                committed.lines().count().min(sampled.lines().count()),
+                |k| k,
+            );
+        panic!(
+            "the hover's estimate differs from {CHANGE_INDICATION} from line {} on (new: {}). \
+             If the change is intended, regenerate it: HELI_UPDATE_CHANGE_INDICATION=1 cargo test \
+             -p heli-sim --test flight change_indication",
+            first + 1,
+            new.display()
+        );
+    }
+}
