@@ -19,8 +19,7 @@ pub struct LqrAutopilot {
     /// states it carries) is not what the servos hold.
     handed_over: bool,
     /// The hover trim's widths with the flight throttle, µs: where the controller resumes from
-    /// after a failsafe (the pilot's widths do not reach the loop; a pilot holding the hover holds
-    /// about these).
+    /// after a failsafe on a channel whose pilot width the MCU did not capture (no signal).
     resume_pwm_us: [f64; 5],
 }
 
@@ -31,12 +30,22 @@ impl Autopilot for LqrAutopilot {
         healthy: bool,
         on_ground: bool,
         dt_s: f64,
+        pilot_us: Option<[u16; 5]>,
     ) -> AutopilotOutput {
         self.controller
             .set_on_ground(on_ground && self.target_on_ground);
-        if self.handed_over {
-            // Taking the servos back: start from the hover trim, with the servos and the tail
-            // gyro at rest there, rather than from what was commanded before the hand-over.
+        if let Some(pilot) = pilot_us {
+            // The servos follow the pilot: the controller's output starts from the widths they
+            // hold (bumpless hand-back), the hover trim where a channel has no signal.
+            let seed = core::array::from_fn(|k| match pilot[k] {
+                0 => self.resume_pwm_us[k],
+                w => f64::from(w),
+            });
+            self.controller.seed_output(seed);
+        } else if self.handed_over {
+            // Taking the servos back with no word from the MCU on what they hold: start from the
+            // hover trim, with the servos and the tail gyro at rest there, rather than from what
+            // was commanded before the hand-over.
             self.controller.seed_output(self.resume_pwm_us);
         }
         match self.controller.command(estimate, healthy, dt_s) {
@@ -101,7 +110,7 @@ mod tests {
         off.set_position(ap.controller.hover_point().position_ned + Vector3::new(2.0, -1.0, 0.5));
         let mut last = [0u16; 5];
         for _ in 0..150 {
-            match ap.command(&off, true, false, dt) {
+            match ap.command(&off, true, false, dt, None) {
                 AutopilotOutput::Servo(w) => last = w,
                 AutopilotOutput::Failsafe => panic!("in the envelope"),
             }
@@ -110,12 +119,12 @@ mod tests {
         assert!(far, "{last:?} vs {trim:?}");
         // The filter calls its estimate unfit: the pilot gets the servos.
         assert_eq!(
-            ap.command(&off, false, false, dt),
+            ap.command(&off, false, false, dt, None),
             AutopilotOutput::Failsafe
         );
         assert_eq!(ap.last_failsafe, Some(FailsafeReason::Unhealthy));
         // Back: the first command is one rate-limited step from the trim, not from `last`.
-        let AutopilotOutput::Servo(w) = ap.command(&off, true, false, dt) else {
+        let AutopilotOutput::Servo(w) = ap.command(&off, true, false, dt, None) else {
             panic!("healthy again")
         };
         for k in 0..5 {
@@ -126,11 +135,59 @@ mod tests {
             );
         }
         // And the next one continues from there (no re-seeding while in command).
-        let AutopilotOutput::Servo(w2) = ap.command(&off, true, false, dt) else {
+        let AutopilotOutput::Servo(w2) = ap.command(&off, true, false, dt, None) else {
             panic!("healthy")
         };
         for k in 0..4 {
             assert!((f64::from(w2[k]) - f64::from(w[k])).abs() <= rate[k] * dt + 1.0);
+        }
+    }
+
+    #[test]
+    fn the_controller_takes_the_servos_back_from_where_the_pilot_holds_them() {
+        let settings = crate::settings::shipped();
+        let mut ap = lqr(&settings).unwrap().expect("the shipped file flies");
+        let dt = 1.0 / 75.0;
+        let rate = settings.control.unwrap().limits.rate_us_per_s;
+        let trim = ap.resume_pwm_us;
+        let hover = ap.controller.trim().state;
+        // The pilot holds widths well away from the trim (the throttle channel without signal).
+        let pilot: [u16; 5] = core::array::from_fn(|k| match k {
+            4 => 0,
+            _ => (trim[k] + [80.0, -60.0, 120.0, -90.0, 0.0][k]).round() as u16,
+        });
+        let mut sent = AutopilotOutput::Failsafe;
+        for _ in 0..30 {
+            sent = ap.command(&hover, true, false, dt, Some(pilot));
+        }
+        // The MCU hands the servos back and applies the latest command, computed while they
+        // followed the pilot: one rate-limited step from the pilot's widths (from the trim on the
+        // channel without signal), not from the trim.
+        let AutopilotOutput::Servo(w) = sent else {
+            panic!("healthy")
+        };
+        for k in 0..5 {
+            let from = if pilot[k] == 0 {
+                trim[k]
+            } else {
+                f64::from(pilot[k])
+            };
+            let step = (f64::from(w[k]) - from).abs();
+            assert!(
+                step <= rate[k] * dt + 0.5,
+                "channel {k}: {w:?} from {pilot:?}"
+            );
+        }
+        assert!(
+            (0..4).all(|k| (f64::from(w[k]) - trim[k]).abs() > rate[k] * dt + 0.5),
+            "it did not start from the trim: {w:?} vs {trim:?}"
+        );
+        // In command, the next one continues from there.
+        let AutopilotOutput::Servo(w2) = ap.command(&hover, true, false, dt, None) else {
+            panic!("healthy")
+        };
+        for k in 0..5 {
+            assert!((f64::from(w2[k]) - f64::from(w[k])).abs() <= rate[k] * dt + 0.5);
         }
     }
 }

@@ -21,12 +21,17 @@ pub enum AutopilotOutput {
 /// A controller on the estimated state (the LQR hover controller implements it).
 pub trait Autopilot {
     /// The command for this frame. `healthy`: the filter's own verdict on its estimate.
+    /// `pilot_us`: when the servos did not follow this autopilot over the interval just ended (the
+    /// MCU in manual or failsafe mode), the widths they followed instead, the pilot's as the MCU
+    /// captured them (lat, lon, col, ped, throttle; 0 on a channel with no signal), so that the
+    /// autopilot can take the servos back from where they are. `None` while they follow it.
     fn command(
         &mut self,
         estimate: &State23,
         healthy: bool,
         on_ground: bool,
         dt_s: f64,
+        pilot_us: Option<[u16; SERVO_CHANNELS]>,
     ) -> AutopilotOutput;
 }
 
@@ -125,9 +130,26 @@ impl NavLoop {
             .map_or(1.0 / 75.0, |t| (input.t_s - t).clamp(0.0, 1.0));
         self.last_t_s = Some(input.t_s);
         let healthy = self.filter.healthy();
+        let followed_us = matches!(
+            (input.mode, self.last_sent),
+            (
+                Mode::Autonomous,
+                Some(CommandFrame {
+                    mode: Mode::Autonomous,
+                    ..
+                })
+            )
+        );
+        let pilot_us = (!followed_us).then(|| core::array::from_fn(|k| input.pilot_pwm_us[k]));
         let (mode, servo_us) = match self.autopilot.as_mut() {
             None => (Mode::Manual, [0; SERVO_CHANNELS]),
-            Some(ap) => match ap.command(self.filter.state(), healthy, input.on_ground, dt_s) {
+            Some(ap) => match ap.command(
+                self.filter.state(),
+                healthy,
+                input.on_ground,
+                dt_s,
+                pilot_us,
+            ) {
                 AutopilotOutput::Servo(widths) => (Mode::Autonomous, widths),
                 AutopilotOutput::Failsafe => {
                     self.stats.failsafe_requests += 1;
