@@ -98,13 +98,17 @@ impl NavLoop {
         self.stats
     }
 
-    /// The controls that were in effect since the previous frame: what the servos followed.
-    fn applied_controls(&self, input: &FrameInput) -> Controls {
-        let pwm: [u16; SERVO_CHANNELS] = match (input.mode, self.last_sent) {
-            (Mode::Autonomous, Some(cmd)) => cmd.servo_us,
-            _ => core::array::from_fn(|k| input.pilot_pwm_us[k]),
-        };
-        // A channel with no signal (0) holds the trim-neutral value.
+    /// What the servos followed since the previous frame: our last command (the MCU in
+    /// autonomous mode, `true`), or the pilot's widths as the MCU captured them (`false`).
+    fn followed(&self, input: &FrameInput) -> ([u16; SERVO_CHANNELS], bool) {
+        match (input.mode, self.last_sent) {
+            (Mode::Autonomous, Some(cmd)) => (cmd.servo_us, true),
+            _ => (core::array::from_fn(|k| input.pilot_pwm_us[k]), false),
+        }
+    }
+
+    /// The controls those widths make (a channel with no signal, 0, holds the trim-neutral value).
+    fn applied_controls(&self, pwm: &[u16; SERVO_CHANNELS]) -> Controls {
         let n = self.params.pwm_neutral_us;
         let widths: [f64; SERVO_CHANNELS] =
             core::array::from_fn(|k| if pwm[k] == 0 { n[k] } else { f64::from(pwm[k]) });
@@ -117,7 +121,8 @@ impl NavLoop {
     pub fn on_frame(&mut self, frame: &SensorFrame) -> FrameOutcome {
         self.stats.frames += 1;
         let input = self.measure.frame(frame);
-        let controls = self.applied_controls(&input);
+        let (followed_pwm, followed_ours) = self.followed(&input);
+        let controls = self.applied_controls(&followed_pwm);
         self.filter.step(
             input.imu_t_s,
             controls,
@@ -130,17 +135,7 @@ impl NavLoop {
             .map_or(1.0 / 75.0, |t| (input.t_s - t).clamp(0.0, 1.0));
         self.last_t_s = Some(input.t_s);
         let healthy = self.filter.healthy();
-        let followed_us = matches!(
-            (input.mode, self.last_sent),
-            (
-                Mode::Autonomous,
-                Some(CommandFrame {
-                    mode: Mode::Autonomous,
-                    ..
-                })
-            )
-        );
-        let pilot_us = (!followed_us).then(|| core::array::from_fn(|k| input.pilot_pwm_us[k]));
+        let pilot_us = (!followed_ours).then_some(followed_pwm);
         let (mode, servo_us) = match self.autopilot.as_mut() {
             None => (Mode::Manual, [0; SERVO_CHANNELS]),
             Some(ap) => match ap.command(

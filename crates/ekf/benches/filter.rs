@@ -4,65 +4,22 @@
 //! with A held), each aid's update alone (Jacobian, fusion, quaternion
 //! projection and variance bounds, as the filter runs them), and the decoding of one 116-byte frame.
 
+mod common;
+
+use common::{imu, update, warmed, MAG_NED};
+
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use heli_ekf::aids;
-use heli_ekf::filter::{Aid, EkfConfig, Filter, TimedAid};
+use heli_ekf::filter::{Aid, EkfConfig, TimedAid};
 use heli_ekf::geodesy::{geodetic_to_ecef, Geodetic};
-use heli_ekf::process::{self, advance, ImuSample, Inputs, Linearisation, ProcessModel};
-use heli_ekf::update::{
-    bound_diagonal, chi2_quantile, fuse, project_unit_quaternion, Cov, Outcome, Vector,
-};
-use heli_model::state::{self as s, State23};
+use heli_ekf::process::{self, advance, Inputs, Linearisation, ProcessModel};
+use heli_ekf::update::{Cov, Vector};
+use heli_model::state::State23;
 use heli_model::Controls;
 use heli_protocol::SensorFrame;
-use nalgebra::{SMatrix, SVector, Vector3};
-
-const MAG_NED: Vector3<f64> = Vector3::new(2e-5, 0.0, 4e-5);
-
-fn warmed(model: ProcessModel) -> (Filter, f64) {
-    let mut f = Filter::new(EkfConfig::paper_defaults(model));
-    let imu = ImuSample {
-        f_b_mps2: Vector3::new(0.0, 0.0, -9.81),
-        omega_b_radps: Vector3::zeros(),
-    };
-    let mut t = 0.0;
-    for _ in 0..200 {
-        f.step(
-            t,
-            Controls::default(),
-            false,
-            Some(imu),
-            &[TimedAid {
-                t_s: t - 0.004,
-                aid: Aid::Mag(MAG_NED),
-            }],
-        );
-        t += 1.0 / 75.0;
-    }
-    (f, t)
-}
-
-/// One aid's update as the filter runs it: fuse, then renormalise, project and bound.
-fn update<const M: usize>(
-    x: &mut State23,
-    p: &mut Cov,
-    (y, c): (SVector<f64, M>, SMatrix<f64, M, 23>),
-    meas: SVector<f64, M>,
-    sigma: f64,
-    bounds: &(Vector, Vector),
-) -> Outcome {
-    let r = SVector::<f64, M>::repeat(sigma * sigma);
-    let out = fuse(&mut x.0, p, &(meas - y), &c, &r, chi2_quantile(M, 0.9999));
-    if matches!(out, Outcome::Fused { .. }) {
-        x.normalize_quaternion();
-        let q = [x.0[s::Q0], x.0[s::Q1], x.0[s::Q2], x.0[s::Q3]];
-        project_unit_quaternion(p, s::Q0, &q);
-        bound_diagonal(p, &bounds.0, &bounds.1);
-    }
-    out
-}
+use nalgebra::{SVector, Vector3};
 
 fn bench_pieces(c: &mut Criterion) {
     let cfg = EkfConfig::paper_defaults(ProcessModel::Helicopter);
@@ -72,10 +29,7 @@ fn bench_pieces(c: &mut Criterion) {
     let bounds = (sq(&cfg.p_min_sigma), sq(&cfg.p_max_sigma));
     let q_density = sq(&cfg.q_sigma);
     let controls = Controls::default();
-    let imu = ImuSample {
-        f_b_mps2: Vector3::new(0.0, 0.0, -9.81),
-        omega_b_radps: Vector3::zeros(),
-    };
+    let imu = imu();
 
     for (name, model) in [
         ("helicopter", ProcessModel::Helicopter),
@@ -167,10 +121,7 @@ fn bench_pieces(c: &mut Criterion) {
 }
 
 fn bench_step(c: &mut Criterion) {
-    let imu = ImuSample {
-        f_b_mps2: Vector3::new(0.0, 0.0, -9.81),
-        omega_b_radps: Vector3::zeros(),
-    };
+    let imu = imu();
     let ecef = geodetic_to_ecef(Geodetic {
         lat_rad: 0.85,
         lon_rad: 0.04,

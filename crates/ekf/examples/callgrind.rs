@@ -11,20 +11,21 @@
 //! The difference of the two totals over 1000 is the count per iteration. `all` prints the case
 //! names.
 
+#[path = "../benches/common/mod.rs"]
+mod common;
+
+use common::{imu, update, warmed, MAG_NED};
+
 use std::hint::black_box;
 
 use heli_ekf::aids;
-use heli_ekf::filter::{Aid, EkfConfig, Filter, TimedAid};
+use heli_ekf::filter::{Aid, EkfConfig, TimedAid};
 use heli_ekf::geodesy::{geodetic_to_ecef, Geodetic};
-use heli_ekf::process::{advance, ImuSample, Inputs, Linearisation, ProcessModel};
-use heli_ekf::update::{
-    bound_diagonal, chi2_quantile, fuse, project_unit_quaternion, Cov, Outcome, Vector,
-};
-use heli_model::state::{self as s, State23};
+use heli_ekf::process::{advance, Inputs, Linearisation, ProcessModel};
+use heli_ekf::update::Vector;
 use heli_model::Controls;
-use nalgebra::{SMatrix, SVector, Vector3};
+use nalgebra::{SVector, Vector3};
 
-const MAG_NED: Vector3<f64> = Vector3::new(2e-5, 0.0, 4e-5);
 const CASES: [&str; 12] = [
     "step-helicopter",
     "step-helicopter-gps",
@@ -39,46 +40,6 @@ const CASES: [&str; 12] = [
     "gps-position",
     "gps-velocity",
 ];
-
-fn imu() -> ImuSample {
-    ImuSample {
-        f_b_mps2: Vector3::new(0.0, 0.0, -9.81),
-        omega_b_radps: Vector3::zeros(),
-    }
-}
-
-fn warmed(model: ProcessModel) -> (Filter, f64) {
-    let mut f = Filter::new(EkfConfig::paper_defaults(model));
-    let mut t = 0.0;
-    for _ in 0..200 {
-        let mag = [TimedAid {
-            t_s: t - 0.004,
-            aid: Aid::Mag(MAG_NED),
-        }];
-        f.step(t, Controls::default(), false, Some(imu()), &mag);
-        t += 1.0 / 75.0;
-    }
-    (f, t)
-}
-
-fn update<const M: usize>(
-    x: &mut State23,
-    p: &mut Cov,
-    (y, c): (SVector<f64, M>, SMatrix<f64, M, 23>),
-    meas: SVector<f64, M>,
-    sigma: f64,
-    bounds: &(Vector, Vector),
-) -> Outcome {
-    let r = SVector::<f64, M>::repeat(sigma * sigma);
-    let out = fuse(&mut x.0, p, &(meas - y), &c, &r, chi2_quantile(M, 0.9999));
-    if matches!(out, Outcome::Fused { .. }) {
-        x.normalize_quaternion();
-        let q = [x.0[s::Q0], x.0[s::Q1], x.0[s::Q2], x.0[s::Q3]];
-        project_unit_quaternion(p, s::Q0, &q);
-        bound_diagonal(p, &bounds.0, &bounds.1);
-    }
-    out
-}
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

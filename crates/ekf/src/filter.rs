@@ -28,9 +28,10 @@
 //!
 //! Once initialised, [`Filter::step`] allocates and frees nothing: the history is a ring of
 //! [`Filter::history_capacity`] nodes reserved at construction (the oldest node's slot is rewritten
-//! in place to make room: never grown, nothing moved), each node's aids are a fixed-capacity vector of [`NODE_AIDS`], and the replay
-//! walks the history by index (no node is copied). When a node's aids are full, the aid that arrives
-//! is dropped and counted as `too_old` (as an aid older than the history is) — never a panic.
+//! in place to make room: never grown, nothing moved), each node's aids are a fixed-capacity
+//! vector of [`NODE_AIDS`], and the replay walks the history by index (no node is copied). When a
+//! node's aids are full, the aid that arrives is dropped and counted as `too_old` (as an aid older
+//! than the history is) — never a panic.
 
 use heli_model::state::{self as s, State23};
 use heli_model::{Controls, Parameters};

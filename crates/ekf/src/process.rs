@@ -128,7 +128,7 @@ pub fn derivative(model: ProcessModel, x: &State23, inputs: &Inputs<'_>) -> Vect
 
 /// The linearisation the covariance prediction uses over one IMU interval: A = ∂F/∂X with the
 /// pattern of its non-zero entries and, for the kinematic model, the IMU-noise density G Q_imu Gᵀ
-/// (`None` for the helicopter model, whose Q is diagonal).
+/// (the helicopter model's Q is diagonal and has no such part).
 ///
 /// The paper's discrete prediction linearises once per sampling period Ts, at X_e. When an aid
 /// falls inside the interval (the magnetometer's sample, 4 ms before the IMU's, in every frame) the
@@ -215,11 +215,7 @@ impl Linearisation {
                 // A: duals over the state.
                 let xd: [Dual<N_STATES>; N_STATES] = core::array::from_fn(|i| Dual::var(x.0[i], i));
                 let fd = kinematic_derivative(&xd, &fb.map(Dual::cst), &om.map(Dual::cst), g, tau);
-                for (j, column) in self.a.data.0.iter_mut().enumerate() {
-                    for (v, fi) in column.iter_mut().zip(&fd) {
-                        *v = fi.du[j];
-                    }
-                }
+                heli_model::partials_into(&fd, &mut self.a);
                 // G = ∂F/∂(f, Ω): duals over the six IMU inputs.
                 let xc: [Dual<6>; N_STATES] = core::array::from_fn(|i| Dual::cst(x.0[i]));
                 let fbd: [Dual<6>; 3] = core::array::from_fn(|i| Dual::var(fb[i], i));
@@ -376,8 +372,8 @@ pub fn propagate_covariance(
 
 /// The paper's covariance prediction, in place,
 /// `P ← (I + A Ts) P (I + A Ts)ᵀ + Q Ts + (A Q + Q Aᵀ) Ts²/2 + A Q Aᵀ Ts³/3`,
-/// with Q = diag(`q_diag`) + `q_extra` (the helicopter model's Q is diagonal; the kinematic one adds
-/// the IMU's noise through G), evaluated through the sparsity of A, found at run time.
+/// with Q = diag(`q_diag`) + the linearisation's dense part (the helicopter model's Q is diagonal;
+/// the kinematic one adds the IMU's noise through G), evaluated through the sparsity of A, found at run time.
 ///
 /// With W = P Aᵀ and U = Q Aᵀ (P and Q symmetric), the sum is regrouped as
 ///
@@ -393,12 +389,11 @@ pub fn propagate_covariance(
 /// exactly symmetric (and the rounding of A Z is symmetrised). At hover 41 of A's 529 entries are
 /// non-zero, about 110 in flight: 2 N × nnz ≈ 5 000 multiply-adds instead of 4 N³ ≈ 49 000.
 pub fn propagate(p: &mut Cov, lin: &Linearisation, q_diag: &Vector, dt_s: f64) {
-    let rows = lin;
     let q_extra = lin.q_extra();
     let (h2, h3) = (dt_s / 2.0, dt_s / 3.0);
     // w[j] = column j of W; zt[k] = row k of Z (Z transposed, so that a row of A Z is a sum of
     // contiguous rows).
-    let mut w = rows.times_transpose(&p.data.0);
+    let mut w = lin.times_transpose(&p.data.0);
     let mut zt = [[0.0; N]; N];
     for (j, wj) in w.iter().enumerate() {
         for (k, v) in wj.iter().enumerate() {
@@ -408,7 +403,7 @@ pub fn propagate(p: &mut Cov, lin: &Linearisation, q_diag: &Vector, dt_s: f64) {
     match q_extra {
         None => {
             for j in 0..N {
-                for (k, a) in rows.row(j) {
+                for (k, a) in lin.row(j) {
                     let u = q_diag[k] * a; // U_kj
                     zt[k][j] += h3 * u;
                     w[j][k] += h2 * u;
@@ -416,9 +411,9 @@ pub fn propagate(p: &mut Cov, lin: &Linearisation, q_diag: &Vector, dt_s: f64) {
             }
         }
         Some(q) => {
-            let mut u = rows.times_transpose(&q.data.0); // u[j] = column j of U
+            let mut u = lin.times_transpose(&q.data.0); // u[j] = column j of U
             for (j, uj) in u.iter_mut().enumerate() {
-                for (k, a) in rows.row(j) {
+                for (k, a) in lin.row(j) {
                     uj[k] += q_diag[k] * a;
                 }
             }
@@ -434,7 +429,7 @@ pub fn propagate(p: &mut Cov, lin: &Linearisation, q_diag: &Vector, dt_s: f64) {
     let cols = &mut p.data.0;
     for (j, (col, wj)) in cols.iter_mut().zip(&w).enumerate() {
         let mut az = [0.0; N]; // row j of A Z
-        for (k, a) in rows.row(j) {
+        for (k, a) in lin.row(j) {
             axpy(&mut az, a, &zt[k]);
         }
         for ((v, wi), azi) in col.iter_mut().zip(wj).zip(&az) {

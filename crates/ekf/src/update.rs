@@ -236,10 +236,9 @@ fn update<const M: usize>(
     if !(all_finite(nu.as_slice()) && all_finite(c.as_slice()) && all_finite(r.as_slice())) {
         return Outcome::Invalid;
     }
-    let p = prior;
     let rows: [SparseRow; M] = core::array::from_fn(|m| SparseRow::new(c, m));
     // The gate on the whole vector: S = C P Cᵀ + R over C's non-zero columns.
-    let pct: [[f64; N]; M] = core::array::from_fn(|m| rows[m].times(p));
+    let pct: [[f64; N]; M] = core::array::from_fn(|m| rows[m].times(prior));
     let s = SMatrix::<f64, M, M>::from_fn(|m, n| {
         rows[m.max(n)].dot(&pct[m.min(n)]) + if m == n { r[m] } else { 0.0 }
     });

@@ -74,13 +74,18 @@ pub fn derivative_and_jacobian_into(
     let ua = u.to_array();
     let ud: [Dual<N_STATES>; N_CONTROLS] = core::array::from_fn(|i| Dual::cst(ua[i]));
     let fd = model::derivative_generic(&xd, &ud, p, on_ground);
-    // Column-major: column j of A is ∂F/∂x_j, the j-th partial of every component.
+    partials_into(&fd, a);
+    SVector::from_fn(|i, _| fd[i].re)
+}
+
+/// Writes the partials of 23 dual numbers seeded on the 23 states (`Dual::var(x_i, i)`) into `a`:
+/// a_ij = ∂f_i/∂x_j. Column-major: column j of `a` is the j-th partial of every component.
+pub fn partials_into(fd: &[Dual<N_STATES>; N_STATES], a: &mut StateJacobian) {
     for (j, column) in a.data.0.iter_mut().enumerate() {
-        for (v, fi) in column.iter_mut().zip(&fd) {
+        for (v, fi) in column.iter_mut().zip(fd) {
             *v = fi.du[j];
         }
     }
-    SVector::from_fn(|i, _| fd[i].re)
 }
 
 /// A = ∂F/∂X (23×23), exact to rounding (forward-mode duals through [`derivative`]'s code).
