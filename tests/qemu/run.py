@@ -18,6 +18,7 @@ import bisect
 import csv
 import math
 import os
+import pickle
 import re
 import shutil
 import signal
@@ -245,6 +246,8 @@ def main():
     ap.add_argument("--icount", default=None,
                     help="QEMU -icount option, for evaluation only (e.g. shift=6,align=on,sleep=on: "
                          "worse timestamps, see docs/firmware.md)")
+    ap.add_argument("--analyse", action="store_true",
+                    help="analyse the run recorded in --work again (run.pickle), without running QEMU")
     ap.add_argument("--stream", help=argparse.SUPPRESS)
     ap.add_argument("--capture", help=argparse.SUPPRESS)
     ap.add_argument("--log", help=argparse.SUPPRESS)
@@ -254,6 +257,9 @@ def main():
         streamer_main(args)
         return 0
     W = WORK[0] = args.work
+    if args.analyse:
+        with open(os.path.join(W, "run.pickle"), "rb") as f:
+            return analyse(pickle.load(f))
     os.makedirs(W, exist_ok=True)
     for f in os.listdir(W):
         p = os.path.join(W, f)
@@ -516,7 +522,16 @@ def main():
     if rt:
         normal()
     log("QEMU stopped; analysing")
-    return analyse(locals())
+    v = {k: val for k, val in locals().items() if k in ANALYSED}
+    with open(os.path.join(W, "run.pickle"), "wb") as f:   # for --analyse
+        pickle.dump(v, f)
+    return analyse(v)
+
+
+# What analyse() reads of a run (saved as run.pickle for --analyse).
+ANALYSED = ("W", "simdir", "repdir", "events", "imu_t", "t0", "t_kill", "t_restart", "link_garbage_w",
+            "recA", "recB", "estA", "linesA", "linesB", "down", "rt", "qraw", "slog", "sched", "load0",
+            "qemu_cpu", "qemu_wall", "qemu_threads")
 
 
 def analyse(v):
@@ -691,20 +706,57 @@ def analyse(v):
 
     pairs = pair(estA, fa)
     eq = errors(pairs)
-    rep_frames = [Frame(t, f) for t, f in parse_frames(
-        [(t / 1e9, b) for t, s, b in read_capture(os.path.join(repdir, "link.cap")) if s == 16])[0]]
-    rpairs = pair(os.path.join(repdir, "estimate.csv"), rep_frames)
+
+    def replayed(rdir):
+        frames = [Frame(t, f) for t, f in parse_frames(
+            [(t / 1e9, b) for t, s, b in read_capture(os.path.join(rdir, "link.cap")) if s == 16])[0]]
+        return frames, pair(os.path.join(rdir, "estimate.csv"), frames)
+
+    rep_frames, rpairs_all = replayed(repdir)
+    er_all = errors(rpairs_all)
+    # The host replay of the messages QEMU delivered: the QEMU view without the IMU messages, NAV-SOLs
+    # and magnetometer samples that reached no frame (cut by a delivery stall, or overwritten by a newer
+    # sample before the next IMU message, which the replay's firmware core would overwrite as well).
+    # A run that lost 16 % of its NAV-SOLs is then compared with a replay that lost the same ones: the
+    # margin is left to the delivery jitter, not to which fixes a stall happened to cut.
+    allf = sorted(fa + fdown + fb, key=lambda f: f.m)
+    in_frames = {f.imu for f in allf}
+    fixes = {f.itow for f in allf if f.fresh & 4}
+    mag_seen = set()
+    for f in allf:
+        if f.fresh & 1:
+            key = struct.pack(">3h", *struct.unpack("<3h", f.mag_counts))
+            arrival = f.m + f.mag_off / 1e6 - offM
+            cands = [w for w in mag_by.get(key, []) if abs(w - arrival) < 0.5]
+            if cands:
+                mag_seen.add(min(cands, key=lambda w: abs(w - arrival)))
+    wi = {0: iter(writes[0]), 1: iter(writes[1]), 2: iter(writes[2])}
+    dcap = [(0, 5, b"\x0f")]
+    for ts, s, b, g in events:
+        w = None if g else next(wi[s])[1]
+        if g or (s == 0 and b in in_frames) or (s == 1 and struct.unpack_from("<I", b, 6)[0] in fixes) \
+                or (s == 2 and w in mag_seen):
+            dcap.append((int(round(ts * 1e9)), s, b))
+    dcap_path = os.path.join(W, "pins-qemu-delivered.cap")
+    write_capture(dcap_path, dcap)
+    deldir = os.path.join(W, "replay-delivered")
+    quiet([os.path.join(ROOT, "target", "release", "heli-sim"), "replay", dcap_path, "--out", deldir])
+    _, rpairs = replayed(deldir)
     er = errors(rpairs)
+    n_dropped = {s: sum(1 for e in events if e[1] == s and not e[3]) - sum(1 for t, x, b in dcap if x == s)
+                 for s in (0, 1, 2)}
     rows_sim = list(csv.DictReader(open(os.path.join(simdir, "estimate.csv"))))
     first_imu = min(imu_t.values()) / 1e9
     es = errors([(r, truth_at(float(r["t_s"]) + first_imu)) for r in rows_sim
                  if EST_WINDOW[0] <= float(r["t_s"]) + first_imu < EST_WINDOW[1]])
-    n_exp = len(rpairs) - lost - 5
+    n_exp = len(rpairs) - 5
     ok = all(eq[k] <= er[k] + EST_MARGIN[k] for k in EST_MARGIN) and len(pairs) >= n_exp
-    check("estimate follows truth like the host replay of the same capture (RMS)", ok,
-          ", ".join(f"{k} {eq[k]:.3f} (replay {er[k]:.3f}, +{EST_MARGIN[k]})" for k in EST_MARGIN)
+    check("estimate follows truth like the host replay of the messages QEMU delivered (RMS)", ok,
+          ", ".join(f"{k} {eq[k]:.3f} (replay {er[k]:.3f}, +{EST_MARGIN[k]}; of every message {er_all[k]:.3f})"
+                    for k in EST_MARGIN)
           + f" deg/m over {len(pairs)} frames ({len(rpairs)} in the replay; asserted >= {n_exp}), capture s "
-          f"{EST_WINDOW[0]}-{EST_WINDOW[1]}")
+          f"{EST_WINDOW[0]}-{EST_WINDOW[1]}; the replay left out {n_dropped[0]} IMU messages, "
+          f"{n_dropped[1]} NAV-SOLs, {n_dropped[2]} magnetometer samples that reached no frame")
     check("closed-loop simulation with every sensor, for scale", None,
           ", ".join(f"{k} {es[k]:.2f}" for k in EST_MARGIN) + " deg/m (with barometer, pilot PWM, real switches)")
 
@@ -827,17 +879,26 @@ def analyse(v):
         autos = [f for f in post if f.mode == 1 and (first_fs is None or f.m < first_fs.m)]
         if first_fs and autos:
             la, fs = autos[-1].m, first_fs.m
-            consecutive = (first_fs.seq - autos[-1].seq) & 0xFF == 1
-            ok = last[1] == 1 and 1e3 * (fs - a_lo) >= 40.0 and 1e3 * (la - a_hi) <= 41.0 and consecutive
+            # Frames between the two that no recording holds (read by daemon A, unrecorded at the kill)
+            # have an unknown mode: one may be the last autonomous frame. Then only fs bounds its time,
+            # and the assertion on the last autonomous frame is made on fs instead (stricter).
+            between = {(autos[-1].seq + k) & 0xFF for k in range(1, (first_fs.seq - autos[-1].seq) & 0xFF)}
+            recorded = {f.seq for f in post if la < f.m < fs}
+            unknown = sorted(between - recorded)
+            consecutive = not (between & recorded)
+            la_bound = fs if unknown else la
+            ok = (last[1] == 1 and 1e3 * (fs - a_lo) >= 40.0 and 1e3 * (la_bound - a_hi) <= 41.0
+                  and consecutive)
             check("failsafe after the daemon is killed (emulated time)", ok,
                   f"recording {'complete' if complete else 'lost frames'} up to the kill (last frame seq "
                   f"{fa[-1].seq}, first unread {fdown[0].seq}); last command (mode {last[1]}) written at the kill "
                   f"{1e3*(a_lo - tk):+.1f} ms, arrived by {1e3*(a_hi - tk):+.1f} ms (delay bound {T_kill:.1f} ms); "
                   f"last autonomous frame {1e3*(la - a_lo):.1f} ms, first failsafe frame {1e3*(fs - a_lo):.1f} ms "
-                  f"after the write (frames {1e3*(fs - la):.1f} ms apart) -> pass-through between "
-                  f"{1e3*(la - a_hi):.1f} and {1e3*(fs - a_lo):.1f} ms after the command arrived (MCU clock); "
-                  f"asserted: last command autonomous, first failsafe >= 40 ms after the write, last autonomous "
-                  f"<= 41 ms after the latest arrival, the two frames consecutive")
+                  f"after the write (frames {1e3*(fs - la):.1f} ms apart; between them unrecorded {unknown}) -> "
+                  f"pass-through between {1e3*(la_bound - a_hi):.1f} and {1e3*(fs - a_lo):.1f} ms after the "
+                  f"command arrived (MCU clock); asserted: last command autonomous, first failsafe >= 40 ms after "
+                  f"the write, last possibly autonomous frame <= 41 ms after the latest arrival (the first "
+                  f"failsafe frame's time if one between is unrecorded), no recorded frame between them")
         else:
             check("failsafe after the daemon is killed (emulated time)", False,
                   f"no autonomous -> failsafe transition after the last command (last command mode {last[1]}, "
@@ -860,33 +921,55 @@ def analyse(v):
         check("autonomous again after the restart", False, f"{len(fb)} frames, none autonomous")
 
     # ---- garbage -------------------------------------------------------------------------------
-    allf = sorted(fa + fdown + fb, key=lambda f: f.m)
 
-    def mux_pair(mid, t_host, settle=0.05):
-        """The last value of mux slot `mid` before t_host and the first one settle s after it."""
+    def mux_pair(mid, t_host, settle):
+        """The last value of mux slot `mid` surely sampled before t_host and the first one surely
+        sampled settle s after it (a frame samples its counter between f.m and f.m + settle)."""
         tm = t_host + offM
-        before = [f for f in allf if f.mux_id == mid and f.m < tm]
+        before = [f for f in allf if f.mux_id == mid and f.m < tm - settle]
         aft = [f for f in allf if f.mux_id == mid and f.m > tm + settle]
         return (before[-1] if before else None), (aft[0] if aft else None)
 
-    d0, d1 = mux_pair(0x14, gps_garbage_w)
-    k0, k1 = mux_pair(0x13, gps_garbage_w)
+    # A NAV-SOL that a QEMU delivery stall cut is dropped whole (60 bytes), but its bytes are counted
+    # as they trickle in: between its write (wm, on the MCU clock with the fastest delivery) and
+    # wm + D, D the slowest IMU delivery seen plus the message's own 9600-baud length and a frame's
+    # build time; the garbage likewise. A counter frame samples the counter when it is built, after
+    # its IMU message arrived whole: between f.m and f.m + D. The counter window [d0, d1] is widened,
+    # one counter frame at a time, until both edges are clear of the garbage (d0 surely sampled before
+    # it arrived, d1 surely after) and of every missing NAV-SOL; it then holds the garbage and whole
+    # cut messages only, and the count is exact.
+    D = (max(deliv) + 1e3 * NAVSOL_LEN * CHAR_US[1] / 1e6 + UART_GAP_MIN_MS) / 1e3
     nav = [(w + offM, struct.unpack_from("<I", b, 6)[0]) for s, w, b in writes[1]]
+    lost_nav = [wm for wm, it in nav if not any(f.fresh & 4 and f.itow == it for f in allf)]
+
+    def clean_edge(mid, t_host, before):
+        """The counter frame of slot `mid` nearest the garbage write, surely sampled before the garbage
+        arrived or surely after, that no cut NAV-SOL straddles, within 2 s."""
+        tm = t_host + offM
+        if before:
+            cands = [f for f in reversed(allf) if f.mux_id == mid and tm - 2 < f.m < tm - D]
+        else:
+            cands = [f for f in allf if f.mux_id == mid and tm + D < f.m < tm + D + 2]
+        return next((f for f in cands if not any(wm - D < f.m < wm + D for wm in lost_nav)), None)
+
+    d0, d1 = clean_edge(0x14, gps_garbage_w, True), clean_edge(0x14, gps_garbage_w, False)
+    k0, k1 = mux_pair(0x13, gps_garbage_w, settle=D)
     if d0 and d1 and k0 and k1:
-        between = [it for wm, it in nav if d0.m - 0.2 < wm < d1.m + 0.2]
-        missing = [it for it in between if not any(f.fresh & 4 and f.itow == it for f in allf)]
+        cut = [wm for wm in lost_nav if d0.m < wm and wm + D < d1.m]
         dd = (d1.mux_val - d0.mux_val) % 65536
         dk = (k1.mux_val - k0.mux_val) % 65536
-        ok = dd == len(GPS_GARBAGE) + NAVSOL_LEN * len(missing) and dk == 0
+        ok = dd == len(GPS_GARBAGE) + NAVSOL_LEN * len(cut) and dk == 0
         check("garbage on the GPS port dropped and counted, nothing else lost", ok,
-              f"GpsBytesDropped {d0.mux_val} -> {d1.mux_val} (+{dd}) over MCU {d0.m:.3f}..{d1.m:.3f} s; "
-              f"{len(GPS_GARBAGE)} garbage bytes written; NAV-SOLs around it {len(between)}, missing from the "
-              f"frames {len(missing)} (each one QEMU truncated = {NAVSOL_LEN} dropped bytes); GpsChecksumErrors "
-              f"+{dk}; asserted +{len(GPS_GARBAGE)} + {NAVSOL_LEN} x missing, checksum +0")
+              f"GpsBytesDropped {d0.mux_val} -> {d1.mux_val} (+{dd}) over MCU {d0.m:.3f}..{d1.m:.3f} s "
+              f"(garbage written at {gps_garbage_w + offM:.3f} s; D = {1e3*D:.1f} ms); {len(GPS_GARBAGE)} garbage "
+              f"bytes written; NAV-SOLs missing from the frames in the window {len(cut)} (each one QEMU cut = "
+              f"{NAVSOL_LEN} dropped bytes); GpsChecksumErrors +{dk}; asserted +{len(GPS_GARBAGE)} + "
+              f"{NAVSOL_LEN} x {len(cut)}, checksum +0")
     else:
-        check("garbage on the GPS port dropped and counted, nothing else lost", False, "no counter frames")
-    l0, l1 = mux_pair(0x1A, link_garbage_w)
-    r0, r1 = mux_pair(0x19, link_garbage_w)
+        check("garbage on the GPS port dropped and counted, nothing else lost", False,
+              "no counter frames clear of cut NAV-SOLs within 2 s of the garbage")
+    l0, l1 = mux_pair(0x1A, link_garbage_w, settle=D)   # garbage is delayed like any delivery
+    r0, r1 = mux_pair(0x19, link_garbage_w, settle=D)
     if l0 and l1 and r0 and r1:
         dl = (l1.mux_val - l0.mux_val) % 65536
         dr = (r1.mux_val - r0.mux_val) % 65536
