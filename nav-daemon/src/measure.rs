@@ -83,6 +83,70 @@ pub struct FrameInput {
     pub imu_gap: bool,
 }
 
+/// Consecutive bit-identical barometer read-outs (D1 and D2) after which the barometer is declared
+/// stuck, in flight: 5 s at the firmware's 18 Hz pressure rate (`firmware_mcu::baro`: of its 20 Hz
+/// ticks, one in ten converts D2, which therefore repeats between its own 2 Hz conversions; D1 carries
+/// the test).
+///
+/// *Why it is needed*: the MCU reads the MS5534 by commanding a conversion and clocking out the
+/// result; a device that stopped converting (or a bus that returns the last latched words) yields
+/// read-outs that are well-formed, in range and fresh, only frozen. The filter would fuse them as
+/// good, and no innovation gate sees them: the filter's own height follows the frozen one, which is
+/// wrong by every metre climbed since it froze. *Why these words and this length*: one D1 count is about 0.09 mbar (0.75 m), so a
+/// working sensor in flight, with the rotor's downwash and the helicopter's own motion on its port,
+/// does not repeat D1 and D2 exactly for 5 s; on the skids in still air it may, so the rule is not
+/// applied on the ground (the filter's ground constraint holds the height there anyway). The first
+/// different read-out ends the episode.
+pub const BARO_STUCK_SAMPLES: u32 = 90;
+
+/// What the measurement layer refused to pass on, and why (the daemon reports these; the MCU's own
+/// counters are in the frames' multiplexed slot).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MeasureStats {
+    /// Frames without a valid IMU message.
+    pub imu_missing: u64,
+    /// Fresh barometer read-outs dropped because the calibration words W1..W4 have not all arrived.
+    pub baro_uncalibrated: u64,
+    /// Fresh barometer read-outs `ms5534::measure` refused (stuck 0x0000/0xFFFF word, temperature or
+    /// pressure outside the sensor's range).
+    pub baro_rejected: u64,
+    /// Fresh barometer read-outs not fused because the barometer was stuck ([`BARO_STUCK_SAMPLES`]).
+    pub baro_stuck: u64,
+    /// Times the barometer was declared stuck.
+    pub baro_stuck_episodes: u64,
+}
+
+/// Watches the barometer's raw read-outs for a frozen device ([`BARO_STUCK_SAMPLES`]).
+#[derive(Debug, Clone, Copy, Default)]
+struct BaroWatch {
+    last: Option<(u16, u16)>,
+    /// Read-outs since `last` first arrived that repeated it exactly.
+    repeats: u32,
+    stuck: bool,
+}
+
+impl BaroWatch {
+    /// Takes one fresh read-out; whether it may be fused. Counts a new episode in `stats`.
+    fn admit(&mut self, words: (u16, u16), on_ground: bool, stats: &mut MeasureStats) -> bool {
+        if self.last == Some(words) {
+            self.repeats = self.repeats.saturating_add(1);
+        } else {
+            *self = Self {
+                last: Some(words),
+                ..Self::default()
+            };
+        }
+        if !self.stuck && !on_ground && self.repeats + 1 >= BARO_STUCK_SAMPLES {
+            self.stuck = true;
+            stats.baro_stuck_episodes += 1;
+        }
+        if self.stuck {
+            stats.baro_stuck += 1;
+        }
+        !self.stuck
+    }
+}
+
 /// The measurement layer's state: time base and the slow data of the multiplexed slot.
 pub struct Measure {
     cfg: MeasureConfig,
@@ -90,8 +154,8 @@ pub struct Measure {
     gains: GainScales,
     baro_words: [Option<u16>; 4],
     calibration: Option<Calibration>,
-    /// Frames without a valid IMU message.
-    pub imu_missing: u64,
+    baro_watch: BaroWatch,
+    stats: MeasureStats,
 }
 
 impl Measure {
@@ -102,9 +166,21 @@ impl Measure {
             gains: cfg.gains,
             baro_words: [None; 4],
             calibration: None,
-            imu_missing: 0,
+            baro_watch: BaroWatch::default(),
+            stats: MeasureStats::default(),
             cfg,
         }
+    }
+
+    /// What was refused, and why.
+    pub fn stats(&self) -> MeasureStats {
+        self.stats
+    }
+
+    /// Whether the barometer is stuck now (its last [`BARO_STUCK_SAMPLES`] read-outs in flight were
+    /// identical): its read-outs are not fused until a different one arrives.
+    pub fn baro_stuck(&self) -> bool {
+        self.baro_watch.stuck
     }
 
     /// The time base (rate of the MCU clock against the IMU's, for reports).
@@ -143,7 +219,7 @@ impl Measure {
                     .t_s
             }
             None => {
-                self.imu_missing += 1;
+                self.stats.imu_missing += 1;
                 self.timebase.imu_time(frame.imu_mcu_time_us)
             }
         };
@@ -153,6 +229,7 @@ impl Measure {
                 - delay_s
         };
         let d = self.cfg.delays;
+        let on_ground = frame.switches & self.cfg.ground_switch_mask != 0;
         let mut aids = FrameAids::new();
         let new = |fresh: u8, valid: u8| frame.fresh.contains(fresh | valid);
         if new(Fresh::MAG_FRESH, Fresh::MAG_VALID) {
@@ -166,25 +243,33 @@ impl Measure {
             );
         }
         if new(Fresh::BARO_FRESH, Fresh::BARO_VALID) {
-            if let Some(cal) = &self.calibration {
-                if let Ok(reading) = ms5534::measure(
-                    cal,
-                    frame.baro.d1,
-                    frame.baro.d2,
-                    &ms5534::Limits::OPERATING,
-                ) {
-                    if let Some(alt) =
-                        ms5534::altitude_m(reading.pressure_pa(), self.cfg.baro_reference_pa)
-                    {
-                        push(
-                            &mut aids,
-                            TimedAid {
-                                t_s: at(frame.baro.offset_us, d.baro_s),
-                                aid: Aid::Baro(alt),
-                            },
-                        );
-                    }
+            let (d1, d2) = (frame.baro.d1, frame.baro.d2);
+            let reading = match &self.calibration {
+                None => {
+                    self.stats.baro_uncalibrated += 1;
+                    None
                 }
+                Some(cal) => match ms5534::measure(cal, d1, d2, &ms5534::Limits::OPERATING) {
+                    Ok(reading) => Some(reading),
+                    Err(_) => {
+                        self.stats.baro_rejected += 1;
+                        None
+                    }
+                },
+            };
+            let admitted =
+                reading.is_some() && self.baro_watch.admit((d1, d2), on_ground, &mut self.stats);
+            let alt = reading
+                .filter(|_| admitted)
+                .and_then(|r| ms5534::altitude_m(r.pressure_pa(), self.cfg.baro_reference_pa));
+            if let Some(alt) = alt {
+                push(
+                    &mut aids,
+                    TimedAid {
+                        t_s: at(frame.baro.offset_us, d.baro_s),
+                        aid: Aid::Baro(alt),
+                    },
+                );
             }
         }
         if new(Fresh::GPS_FRESH, Fresh::GPS_VALID) {
@@ -219,7 +304,7 @@ impl Measure {
             imu,
             imu_t_s: t_s - d.imu_s,
             aids,
-            on_ground: frame.switches & self.cfg.ground_switch_mask != 0,
+            on_ground,
             pilot_pwm_us: frame.pwm_us,
             mode: frame.mode,
             imu_gap: frame.status.contains(Status::IMU_GAP),
@@ -283,5 +368,91 @@ mod tests {
             "barometer once calibrated (after the 4 W words): {baro}"
         );
         assert!((7..=9).contains(&gps), "4 Hz over 2 s: {gps}");
+        // A working barometer on the skids: nothing refused, not stuck.
+        let stats = measure.stats();
+        assert_eq!(
+            (
+                stats.baro_rejected,
+                stats.baro_stuck,
+                stats.baro_stuck_episodes
+            ),
+            (0, 0, 0)
+        );
+        assert!(!measure.baro_stuck());
+    }
+
+    /// Feeds `n` read-outs to `watch`; how many were admitted.
+    fn feed(
+        watch: &mut BaroWatch,
+        stats: &mut MeasureStats,
+        words: impl Fn(u32) -> (u16, u16),
+        n: u32,
+        on_ground: bool,
+    ) -> u32 {
+        (0..n)
+            .map(|k| u32::from(watch.admit(words(k), on_ground, stats)))
+            .sum()
+    }
+
+    #[test]
+    fn a_frozen_barometer_in_flight_is_declared_stuck_until_a_new_read_out() {
+        let (mut w, mut st) = (BaroWatch::default(), MeasureStats::default());
+        let frozen = |_| (30_000, 28_000);
+        // The first BARO_STUCK_SAMPLES - 1 repeats still pass: nothing tells them from a calm sensor.
+        assert_eq!(
+            feed(&mut w, &mut st, frozen, BARO_STUCK_SAMPLES - 1, false),
+            BARO_STUCK_SAMPLES - 1
+        );
+        assert!(!w.stuck);
+        assert_eq!(feed(&mut w, &mut st, frozen, 50, false), 0);
+        assert!(w.stuck);
+        assert_eq!((st.baro_stuck, st.baro_stuck_episodes), (50, 1));
+        // One different read-out ends the episode; it is fused, and so are the next ones.
+        assert!(w.admit((30_001, 28_000), false, &mut st));
+        assert!(!w.stuck);
+        assert_eq!(
+            feed(
+                &mut w,
+                &mut st,
+                |k| (30_000 + (k % 2) as u16, 28_000),
+                500,
+                false
+            ),
+            500
+        );
+        // Frozen again: a second episode.
+        assert_eq!(
+            feed(&mut w, &mut st, frozen, BARO_STUCK_SAMPLES + 9, false),
+            BARO_STUCK_SAMPLES - 1
+        );
+        assert_eq!((st.baro_stuck, st.baro_stuck_episodes), (60, 2));
+    }
+
+    #[test]
+    fn a_still_barometer_on_the_ground_is_not_declared_stuck_but_is_at_lift_off() {
+        let (mut w, mut st) = (BaroWatch::default(), MeasureStats::default());
+        let frozen = |_| (30_000, 28_000);
+        assert_eq!(feed(&mut w, &mut st, frozen, 1000, true), 1000);
+        assert_eq!(st, MeasureStats::default());
+        // Still frozen after the lift-off: declared at the first read-out in flight.
+        assert!(!w.admit((30_000, 28_000), false, &mut st));
+        assert_eq!(st.baro_stuck_episodes, 1);
+    }
+
+    #[test]
+    fn a_noisy_barometer_is_never_declared_stuck() {
+        // D1 jittering over three counts (a 6 Pa noise on 9 Pa counts), D2 constant: runs of equal
+        // words stay short.
+        let (mut w, mut st) = (BaroWatch::default(), MeasureStats::default());
+        let mut x: u32 = 12_345;
+        let mut jitter = move |_: u32| {
+            x = x.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+            (30_000 + ((x >> 16) % 3) as u16, 28_000)
+        };
+        let admitted: u32 = (0..20_000)
+            .map(|k| u32::from(w.admit(jitter(k), false, &mut st)))
+            .sum();
+        assert_eq!(admitted, 20_000);
+        assert_eq!(st, MeasureStats::default());
     }
 }

@@ -14,6 +14,7 @@ use heli_capture::{is_capture, CaptureError, CaptureReader, Source};
 use heli_ekf::process::ProcessModel;
 use heli_protocol::{DecoderStats, SensorFrame, StreamDecoder};
 
+use crate::measure::MeasureStats;
 use crate::navloop::{estimate_csv_header, estimate_csv_row, NavLoop};
 use crate::settings::{self, SettingsError};
 
@@ -62,14 +63,24 @@ pub struct ReplaySummary {
     pub link: DecoderStats,
     /// Frames through the loop.
     pub frames: u64,
+    /// What the measurement layer refused (barometer out of range or stuck, frames without IMU).
+    pub measure: MeasureStats,
 }
 
 impl fmt::Display for ReplaySummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "replayed {} frames from {} bytes; {} bytes dropped, {} CRC errors",
-            self.frames, self.link.bytes_in, self.link.bytes_dropped, self.link.crc_errors
+            "replayed {} frames from {} bytes; {} bytes dropped, {} CRC errors; {} frames without IMU; \
+             barometer {} out of range, {} stuck ({} episodes)",
+            self.frames,
+            self.link.bytes_in,
+            self.link.bytes_dropped,
+            self.link.crc_errors,
+            self.measure.imu_missing,
+            self.measure.baro_rejected,
+            self.measure.baro_stuck,
+            self.measure.baro_stuck_episodes
         )
     }
 }
@@ -144,5 +155,6 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
     Ok(ReplaySummary {
         link: decoder.stats(),
         frames: nav.stats().frames,
+        measure: nav.measure().stats(),
     })
 }

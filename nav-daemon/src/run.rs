@@ -192,17 +192,21 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         if window >= Duration::from_secs(1) {
             let stats = decoder.stats();
             let gated: u64 = nav.filter().stats().iter().map(|s| s.gated).sum();
+            let measured = nav.measure().stats();
             let mean = if window_frames > 0 {
                 loop_sum_us / u128::from(window_frames)
             } else {
                 0
             };
             eprintln!(
-                "nav-daemon: {:.1} frames/s, CRC errors {}, bytes dropped {}, gated {}, loop {} µs mean {} µs max, healthy {}",
+                "nav-daemon: {:.1} frames/s, CRC errors {}, bytes dropped {}, gated {}, barometer out of range {} stuck {}{}, loop {} µs mean {} µs max, healthy {}",
                 window_frames as f64 / window.as_secs_f64(),
                 stats.crc_errors,
                 stats.bytes_dropped,
                 gated,
+                measured.baro_rejected,
+                measured.baro_stuck,
+                if nav.measure().baro_stuck() { " (now)" } else { "" },
                 mean,
                 loop_max_us,
                 nav.filter().healthy()

@@ -75,6 +75,8 @@ pub struct FlightResult {
     pub files: Vec<PathBuf>,
     /// The filter's counters per aid source (name, fused, gated, invalid, too old).
     pub filter_stats: Vec<(&'static str, u64, u64, u64, u64)>,
+    /// What the daemon's measurement layer refused to pass on (IMU missing, barometer refused).
+    pub measure_stats: nav_daemon::measure::MeasureStats,
 }
 
 /// Why a flight failed.
@@ -464,6 +466,7 @@ pub fn fly(
     out.gps.flush().map_err(out.io("gps.csv"))?;
     Ok(FlightResult {
         filter_stats,
+        measure_stats: nav.measure().stats(),
         frames_sent: vm.frames_sent(),
         frames_decoded: u64::from(decoder.stats().frames),
         crc_errors: decoder.stats().crc_errors,

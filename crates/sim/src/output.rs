@@ -63,6 +63,11 @@ pub fn finish(
         );
     }
     extra.insert("filter".into(), Value::Object(filter));
+    let m = &result.measure_stats;
+    extra.insert(
+        "measure".into(),
+        json!({ "imu_missing": m.imu_missing, "baro_uncalibrated": m.baro_uncalibrated, "baro_rejected": m.baro_rejected, "baro_stuck": m.baro_stuck, "baro_stuck_episodes": m.baro_stuck_episodes }),
+    );
     extra.insert(
         "latency_ms".into(),
         json!({ "p50": number(percentile(lat, 0.5)), "p99": number(percentile(lat, 0.99)) }),
@@ -93,6 +98,11 @@ pub fn finish(
             "\nfilter {name:8}: {fused} fused, {gated} gated, {invalid} invalid, {too_old} too old"
         ));
     }
+    let m = &result.measure_stats;
+    table.push_str(&format!(
+        "\nmeasure : {} frames without IMU; barometer {} before calibration, {} out of range, {} stuck ({} episodes)",
+        m.imu_missing, m.baro_uncalibrated, m.baro_rejected, m.baro_stuck, m.baro_stuck_episodes
+    ));
     table.push_str(&format!(
         "\nframes: {} sent, {} decoded, {} CRC errors\ntimestamp error: p50 {:.1} µs, p99 {:.1} µs\nlatency IMU → servo: p50 {:.2} ms, p99 {:.2} ms\nwrote report.json, {} plots, truth/estimate/gps/baro CSV, pins.cap, link.cap in {}",
         result.frames_sent,

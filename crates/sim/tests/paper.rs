@@ -8,21 +8,21 @@
 use std::path::{Path, PathBuf};
 
 use heli_ekf::process::ProcessModel;
-use heli_sim::flight::{fly, FlightOptions};
+use heli_sim::flight::{fly, FlightOptions, FlightResult};
 use heli_sim::scenario::Scenario;
 
 fn run(scenario: Scenario, model: ProcessModel, duration_s: f64) -> heli_report::Metrics {
-    run_seed(scenario, model, duration_s, 1).0
+    run_seed(scenario, model, duration_s, 1).0 .0
 }
 
-/// Flies `scenario` with `seed`; the metrics (hover measured after the first 10 s) and the output
-/// directory.
+/// Flies `scenario` with `seed`; the metrics (hover measured after the first 10 s) with the flight's
+/// own result, and the output directory.
 fn run_seed(
     scenario: Scenario,
     model: ProcessModel,
     duration_s: f64,
     seed: u64,
-) -> (heli_report::Metrics, PathBuf) {
+) -> ((heli_report::Metrics, FlightResult), PathBuf) {
     let dir: PathBuf = std::env::temp_dir().join(format!(
         "heli-sim-paper-{}-{}-{model:?}-{seed}",
         std::process::id(),
@@ -42,7 +42,7 @@ fn run_seed(
     let result = fly(&opts, |_| {}).expect("flight");
     assert_eq!(result.crc_errors, 0);
     let m = heli_report::metrics(&dir, HOVER_SETTLE_S, result.hover_point).expect("metrics");
-    (m, dir)
+    ((m, result), dir)
 }
 
 /// The hover is measured from 10 s after the hand-over to the autopilot on.
@@ -113,13 +113,26 @@ fn nav_hover(dir: &Path, set_point: [f64; 3]) -> NavHover {
 #[test]
 fn barometer_failure_keeps_the_altitude_error_within_the_papers_figure() {
     // Stuck from 60 s; the pilot climbs 5 m over 62-72 s: the frozen reading is wrong by 5 m.
-    let m = run(Scenario::BaroFailure, ProcessModel::Helicopter, 100.0);
+    let ((m, result), _) = run_seed(Scenario::BaroFailure, ProcessModel::Helicopter, 100.0, 1);
     // Paper: altitude error std ≤ 3.5 m with the barometer lost.
     assert!(
         m.estimation_error.alt_std_m <= 3.5,
         "{:?}",
         m.estimation_error
     );
+    // The daemon declares it stuck once, 5 s (90 read-outs at 18 Hz) after it froze, and fuses none
+    // of the frozen read-outs from then on: 65 s to 100 s, 630 read-outs (a few more when the last
+    // good read-outs before 60 s happened to repeat the frozen words already).
+    let st = result.measure_stats;
+    assert_eq!(st.baro_stuck_episodes, 1, "{st:?}");
+    assert!((625..=640).contains(&st.baro_stuck), "{st:?}");
+    let (_, fused, ..) = result
+        .filter_stats
+        .iter()
+        .find(|s| s.0 == "baro")
+        .copied()
+        .expect("baro stats");
+    assert!(fused <= 65 * 18, "baro fused {fused}: none after 65 s");
 }
 
 /// Both process models on the same flight: the model-aided one asserted, the baseline printed.
@@ -166,7 +179,7 @@ fn with_the_gyro_lost_the_model_carries_the_attitude() {
 #[test]
 fn the_autonomous_hover_stays_in_the_papers_cylinder() {
     for seed in [1, 2, 3] {
-        let (m, dir) = run_seed(
+        let ((m, _), dir) = run_seed(
             Scenario::Hover,
             ProcessModel::Helicopter,
             HOVER_SETTLE_S + 30.0,
