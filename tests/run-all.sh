@@ -24,8 +24,10 @@ if ! command -v cargo-fuzz >/dev/null 2>&1; then
     cargo install cargo-fuzz --locked --version 0.13.2
 fi
 
-step "format"
+step "format (the workspace, the board image and the fuzz targets, each its own workspace)"
 cargo fmt --all --check
+(cd firmware-mcu/board && cargo fmt --check)
+(cd tests/fuzz && cargo fmt --check)
 
 step "clippy (warnings are errors; protocol and sensors forbid unwrap/expect/panic/indexing on input)"
 cargo clippy --workspace --all-targets --locked -- -D warnings

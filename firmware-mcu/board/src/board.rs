@@ -9,14 +9,13 @@ use heli_sensors::ms5534::Command;
 use stm32f4xx_hal::{
     gpio::{Alternate, AnyPin, Edge, ExtiPin, Input, Pin, PushPull},
     pac,
+    pacext::uart::UartRB,
     prelude::*,
     rcc::{self, Rcc},
     serial::{self, Event as SerialEvent, Serial, Tx, TxISR, TxListen},
-    pacext::uart::UartRB,
-    ReadFlags,
     syscfg::SysCfg,
     timer::{PwmChannel, PwmHzManager, PwmManager},
-    Listen,
+    Listen, ReadFlags,
 };
 
 use crate::clocks;
@@ -228,7 +227,10 @@ pub struct Outbox {
 pub const OUTBOX_DEPTH: usize = 4;
 
 enum Op {
-    Send { len: u8, bytes: [u8; SENSOR_TX_CAPACITY] },
+    Send {
+        len: u8,
+        bytes: [u8; SENSOR_TX_CAPACITY],
+    },
     Baud(u32),
 }
 
@@ -270,11 +272,7 @@ impl Outbox {
 
     /// Performs what can be performed now (call under the port's lock). Returns the baud rate it
     /// set, if any (a rejected rate is logged and skipped).
-    pub fn run<U: serial::Instance>(
-        &mut self,
-        uart: &mut SensorUart<U>,
-        rcc: &Rcc,
-    ) -> Option<u32> {
+    pub fn run<U: serial::Instance>(&mut self, uart: &mut SensorUart<U>, rcc: &Rcc) -> Option<u32> {
         let mut set = None;
         loop {
             match self.ops.front() {
@@ -555,7 +553,12 @@ macro_rules! pwm_capture {
                     w
                 });
                 tim.cr1().write(|w| w.cen().set_bit());
-                Self { tim, _pins: pins, high: [false; $n], clock: [CaptureClock::default(); $n] }
+                Self {
+                    tim,
+                    _pins: pins,
+                    high: [false; $n],
+                    clock: [CaptureClock::default(); $n],
+                }
             }
 
             /// Called from the timer's interrupt handler: the edge each channel captured since the last
@@ -577,7 +580,10 @@ macro_rules! pwm_capture {
                     // Reading CCRx clears CCxIF.
                     let ccr = self.tim.ccr(k).read().ccr().bits() as u16;
                     let rising = !*high;
-                    *edge = Some(PwmEdge { rising, t_us: clock.edge_time(rising, ccr, cnt, now) });
+                    *edge = Some(PwmEdge {
+                        rising,
+                        t_us: clock.edge_time(rising, ccr, cnt, now),
+                    });
                     *high = rising;
                     self.tim.ccer().modify(|_, w| w.ccp(k as u8).bit(rising));
                     if !rising {

@@ -143,14 +143,11 @@ mod app {
 
         // Board link, USART1 PA9/PA10, 230400 8N1. The receive queue is split here; its storage is
         // an `#[init]` local (`&'static mut`), so the two halves are 'static without unsafe.
-        let Ok(mut link) = dp
-            .USART1
-            .serial::<u8>(
-                (gpioa.pa9, gpioa.pa10),
-                serial::Config::default().baudrate(230_400.bps()),
-                &mut rcc,
-            )
-        else {
+        let Ok(mut link) = dp.USART1.serial::<u8>(
+            (gpioa.pa9, gpioa.pa10),
+            serial::Config::default().baudrate(230_400.bps()),
+            &mut rcc,
+        ) else {
             panic!("link baud rate");
         };
         link.listen(serial::Event::RxNotEmpty);
@@ -161,8 +158,12 @@ mod app {
         let imu = SensorUart::new(dp.USART2, (gpioa.pa2, gpioa.pa3), 38_400, &mut rcc);
         let gps = SensorUart::new(dp.USART3, (gpiob.pb10, gpiob.pb11), 9_600, &mut rcc);
         let mag = SensorUart::new(dp.UART4, (gpioa.pa0, gpioa.pa1), 9_600, &mut rcc);
-        let imu_framer =
-            UartFramer::new(producer!(CHANNELS.imu), &CHANNELS.imu_rx, GX1_FRAMING, IMU_GAP_US);
+        let imu_framer = UartFramer::new(
+            producer!(CHANNELS.imu),
+            &CHANNELS.imu_rx,
+            GX1_FRAMING,
+            IMU_GAP_US,
+        );
         let gps_framer = UartFramer::new(
             producer!(CHANNELS.gps),
             &CHANNELS.gps_rx,
@@ -203,7 +204,10 @@ mod app {
             PwmCapture::new(producer!(p2)),
             PwmCapture::new(producer!(p3)),
         ];
-        let pwm_b_in = [PwmCapture::new(producer!(p4)), PwmCapture::new(producer!(p5))];
+        let pwm_b_in = [
+            PwmCapture::new(producer!(p4)),
+            PwmCapture::new(producer!(p5)),
+        ];
 
         // Servos: TIM8 CH1-4 (PC6-PC9) + TIM13 CH1 (PA6), 50 Hz, 1 µs ticks.
         let (tim8, (s1, s2, s3, s4)) = dp.TIM8.pwm::<1_000_000>(20.millis(), &mut rcc);
