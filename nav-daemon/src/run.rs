@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 use heli_capture::{CaptureWriter, Source};
 use heli_protocol::{SensorFrame, StreamDecoder};
 
+use crate::measure::MeasureStats;
 use crate::navloop::{estimate_csv_header, estimate_csv_row, NavLoop};
 use crate::settings::{self, SettingsError};
 
@@ -65,16 +66,29 @@ pub struct RunSummary {
     pub commands: u64,
     /// Link CRC errors.
     pub crc_errors: u32,
+    /// Link bytes the decoder discarded (garbage, cut frames).
+    pub bytes_dropped: u32,
     /// Times the port was (re)opened.
     pub opens: u32,
+    /// What the measurement layer refused (barometer out of range or stuck, frames without IMU).
+    pub measure: MeasureStats,
 }
 
 impl fmt::Display for RunSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{} frames, {} commands, {} CRC errors, port opened {} times",
-            self.frames, self.commands, self.crc_errors, self.opens
+            "{} frames, {} commands, {} CRC errors, {} bytes dropped, port opened {} times; \
+             {} frames without IMU; barometer {} out of range, {} stuck ({} episodes)",
+            self.frames,
+            self.commands,
+            self.crc_errors,
+            self.bytes_dropped,
+            self.opens,
+            self.measure.imu_missing,
+            self.measure.baro_rejected,
+            self.measure.baro_stuck,
+            self.measure.baro_stuck_episodes
         )
     }
 }
@@ -224,6 +238,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         }
     }
     summary.crc_errors = decoder.stats().crc_errors;
+    summary.bytes_dropped = decoder.stats().bytes_dropped;
+    summary.measure = nav.measure().stats();
     if let Some(r) = recorder {
         if let (Ok(mut w), Some(p)) = (r.finish(), opts.record.as_ref()) {
             w.flush().map_err(|e| RunError::Io(p.clone(), e))?;

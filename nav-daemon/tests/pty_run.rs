@@ -6,7 +6,7 @@
 
 use std::io::{Read, Write};
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use heli_protocol::{CommandFrame, SensorFrame, StreamDecoder, SENSOR_FRAME_LEN};
@@ -14,73 +14,115 @@ use serialport::{SerialPort, TTYPort};
 
 const SAMPLE: &[u8] = include_bytes!("../../tests/data/sample-link.bin");
 
+/// One IMU period at 75 Hz.
+const FRAME_PERIOD: Duration = Duration::from_micros(13_333);
+
 fn tmp(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("nav-daemon-pty-{}-{name}", std::process::id()))
 }
 
-#[test]
-fn run_answers_every_frame_over_a_pty_and_its_recording_replays_identically() {
-    let (mut master, slave) = TTYPort::pair().expect("a pty pair");
-    let slave_path = slave.name().expect("pty name");
-    master
-        .set_timeout(Duration::from_millis(10))
-        .expect("timeout");
-    let record = tmp("link.cap");
-    let daemon = Command::new(env!("CARGO_BIN_EXE_nav-daemon"))
-        .args([
-            "run",
-            "--port",
-            &slave_path,
-            "--baud",
-            "230400",
-            "--duration-s",
-            "4.5",
-            "--record",
-        ])
-        .arg(&record)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("nav-daemon starts");
-    // Let the daemon open the port, then send the sample's frames at 75 Hz, as the MCU would.
-    std::thread::sleep(Duration::from_millis(500));
-    let frames: Vec<SensorFrame> = StreamDecoder::<SensorFrame>::new()
+/// The sample stream's frames.
+fn sample_frames() -> Vec<SensorFrame> {
+    StreamDecoder::<SensorFrame>::new()
         .feed(SAMPLE)
         .filter_map(Result::ok)
-        .collect();
-    let mut answers = StreamDecoder::<CommandFrame>::new();
-    let mut commands = Vec::new();
-    let start = Instant::now();
-    let mut buf = [0u8; 256];
-    for (k, f) in frames.iter().enumerate() {
-        while start.elapsed() < Duration::from_micros(13_333 * k as u64) {
-            if let Ok(n) = master.read(&mut buf) {
-                commands.extend(answers.feed(&buf[..n]).filter_map(Result::ok));
+        .collect()
+}
+
+/// The MCU's side of the link: the pty's master, and the daemon's answers decoded as they come.
+struct Mcu {
+    master: TTYPort,
+    answers: StreamDecoder<CommandFrame>,
+    commands: Vec<CommandFrame>,
+}
+
+impl Mcu {
+    /// A pty pair and `nav-daemon run --port <slave> args…`, given 0.5 s to open the port.
+    fn with_daemon(args: &[&str]) -> (Self, Child) {
+        let (mut master, slave) = TTYPort::pair().expect("a pty pair");
+        let slave_path = slave.name().expect("pty name");
+        master
+            .set_timeout(Duration::from_millis(10))
+            .expect("timeout");
+        let daemon = Command::new(env!("CARGO_BIN_EXE_nav-daemon"))
+            .args(["run", "--port", &slave_path])
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("nav-daemon starts");
+        std::thread::sleep(Duration::from_millis(500));
+        let mcu = Self {
+            master,
+            answers: StreamDecoder::new(),
+            commands: Vec::new(),
+        };
+        (mcu, daemon)
+    }
+
+    /// Writes `bytes` to the line.
+    fn send(&mut self, bytes: &[u8]) {
+        self.master.write_all(bytes).expect("write to the pty");
+    }
+
+    /// Reads the daemon's answers until `until`.
+    fn listen_until(&mut self, until: Instant) {
+        let mut buf = [0u8; 256];
+        while Instant::now() < until {
+            if let Ok(n) = self.master.read(&mut buf) {
+                self.commands
+                    .extend(self.answers.feed(&buf[..n]).filter_map(Result::ok));
             }
         }
-        master.write_all(&f.encode()).expect("write a frame");
     }
-    let drain_until = Instant::now() + Duration::from_millis(500);
-    while Instant::now() < drain_until {
-        if let Ok(n) = master.read(&mut buf) {
-            commands.extend(answers.feed(&buf[..n]).filter_map(Result::ok));
-        }
+
+    /// Reads the daemon's answers for `d`.
+    fn listen_for(&mut self, d: Duration) {
+        self.listen_until(Instant::now() + d);
     }
+}
+
+/// Waits for the daemon (it ends after its `--duration-s`); its output and its stderr as text.
+fn finish(daemon: Child) -> (Output, String) {
     let out = daemon
         .wait_with_output()
         .expect("daemon exits after --duration-s");
-    let log = String::from_utf8_lossy(&out.stderr);
+    let log = String::from_utf8_lossy(&out.stderr).into_owned();
+    (out, log)
+}
+
+#[test]
+fn run_answers_every_frame_over_a_pty_and_its_recording_replays_identically() {
+    let record = tmp("link.cap");
+    let record_arg = record.to_string_lossy().into_owned();
+    let (mut mcu, daemon) = Mcu::with_daemon(&[
+        "--baud",
+        "230400",
+        "--duration-s",
+        "4.5",
+        "--record",
+        &record_arg,
+    ]);
+    // The sample's frames at 75 Hz, as the MCU would send them.
+    let frames = sample_frames();
+    let start = Instant::now();
+    for (k, f) in frames.iter().enumerate() {
+        mcu.listen_until(start + FRAME_PERIOD * k as u32);
+        mcu.send(&f.encode());
+    }
+    mcu.listen_for(Duration::from_millis(500));
+    let (out, log) = finish(daemon);
     assert!(out.status.success(), "daemon failed:\n{log}");
     assert!(
         log.contains("frames/s"),
         "the health line is logged once a second:\n{log}"
     );
     // One command per frame, answering its sequence number, none corrupted.
-    assert_eq!(commands.len(), frames.len(), "daemon log:\n{log}");
-    for (c, f) in commands.iter().zip(&frames) {
+    assert_eq!(mcu.commands.len(), frames.len(), "daemon log:\n{log}");
+    for (c, f) in mcu.commands.iter().zip(&frames) {
         assert_eq!(c.seq, f.seq);
     }
-    assert_eq!(answers.stats().crc_errors, 0);
+    assert_eq!(mcu.answers.stats().crc_errors, 0);
     // The recording holds what the daemon read: replaying it gives the raw stream's estimate.
     let replay = |input: &PathBuf, out: &PathBuf| {
         let status = Command::new(env!("CARGO_BIN_EXE_nav-daemon"))
@@ -112,80 +154,48 @@ fn run_answers_every_frame_over_a_pty_and_its_recording_replays_identically() {
 
 #[test]
 fn garbage_gaps_and_silence_on_the_line_cost_only_themselves() {
-    let (mut master, slave) = TTYPort::pair().expect("a pty pair");
-    let slave_path = slave.name().expect("pty name");
-    master
-        .set_timeout(Duration::from_millis(10))
-        .expect("timeout");
-    let daemon = Command::new(env!("CARGO_BIN_EXE_nav-daemon"))
-        .args(["run", "--port", &slave_path, "--duration-s", "5.5"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("nav-daemon starts");
-    std::thread::sleep(Duration::from_millis(500));
-    let frames: Vec<SensorFrame> = StreamDecoder::<SensorFrame>::new()
-        .feed(SAMPLE)
-        .filter_map(Result::ok)
-        .collect();
-    let mut answers = StreamDecoder::<CommandFrame>::new();
-    let mut commands = Vec::new();
-    let mut buf = [0u8; 256];
-    let mut drain = |master: &mut TTYPort, until: Instant, commands: &mut Vec<CommandFrame>| {
-        while Instant::now() < until {
-            if let Ok(n) = master.read(&mut buf) {
-                commands.extend(answers.feed(&buf[..n]).filter_map(Result::ok));
-            }
-        }
-    };
-    // First half: frames with garbage between them (a sync byte in it too).
+    const GARBAGE: [u8; 4] = [0x00, 0xA5, 0x13, 0xFF]; // a sync byte in it, not a sync pair
+    const CUT_AT: usize = 40;
+    let (mut mcu, daemon) = Mcu::with_daemon(&["--duration-s", "5.5"]);
+    let frames = sample_frames();
+    // First half: frames with garbage between them.
     for f in &frames[..60] {
-        master
-            .write_all(&[0x00, 0xA5, 0x13, 0xFF])
-            .expect("garbage");
-        master.write_all(&f.encode()).expect("frame");
-        drain(
-            &mut master,
-            Instant::now() + Duration::from_micros(13_333),
-            &mut commands,
-        );
+        mcu.send(&GARBAGE);
+        mcu.send(&f.encode());
+        mcu.listen_for(FRAME_PERIOD);
     }
     // 1.5 s of silence: the daemon reports it and waits.
-    drain(
-        &mut master,
-        Instant::now() + Duration::from_millis(1500),
-        &mut commands,
-    );
+    mcu.listen_for(Duration::from_millis(1500));
     // Then the rest, one of them cut short.
     for (k, f) in frames[60..].iter().enumerate() {
         let bytes = f.encode();
-        let len = if k == 10 { 40 } else { bytes.len() };
-        master.write_all(&bytes[..len]).expect("frame");
-        drain(
-            &mut master,
-            Instant::now() + Duration::from_micros(13_333),
-            &mut commands,
-        );
+        let len = if k == 10 { CUT_AT } else { bytes.len() };
+        mcu.send(&bytes[..len]);
+        mcu.listen_for(FRAME_PERIOD);
     }
-    drain(
-        &mut master,
-        Instant::now() + Duration::from_millis(300),
-        &mut commands,
-    );
-    let out = daemon.wait_with_output().expect("daemon exits");
-    let log = String::from_utf8_lossy(&out.stderr);
+    mcu.listen_for(Duration::from_millis(300));
+    let (out, log) = finish(daemon);
     assert!(out.status.success(), "{log}");
     assert!(
         log.contains("link silent"),
         "the silence is reported:\n{log}"
     );
-    // Every intact frame answered (the truncated one is the only frame lost), in order.
+    // Every intact frame answered (the cut one is the only frame lost), in order.
     let expected: Vec<u8> = frames
         .iter()
         .enumerate()
         .filter(|(k, _)| *k != 70)
         .map(|(_, f)| f.seq)
         .collect();
-    let got: Vec<u8> = commands.iter().map(|c| c.seq).collect();
+    let got: Vec<u8> = mcu.commands.iter().map(|c| c.seq).collect();
     assert_eq!(got, expected, "daemon log:\n{log}");
+    // And the daemon counted exactly what was bad: the garbage and the cut frame's bytes (its CRC,
+    // taken over the next frame's first bytes, failed once), nothing more.
+    let dropped = 60 * GARBAGE.len() + CUT_AT;
+    let summary = format!(
+        "{} frames, {} commands, 1 CRC errors, {dropped} bytes dropped",
+        expected.len(),
+        expected.len()
+    );
+    assert!(log.contains(&summary), "expected '{summary}' in:\n{log}");
 }
