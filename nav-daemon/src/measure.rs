@@ -120,23 +120,28 @@ pub struct MeasureStats {
 #[derive(Debug, Clone, Copy, Default)]
 struct BaroWatch {
     last: Option<(u16, u16)>,
-    /// Read-outs since `last` first arrived that repeated it exactly.
-    repeats: u32,
+    /// Consecutive read-outs in flight equal to `last` (0 on the ground).
+    run: u32,
     stuck: bool,
 }
 
 impl BaroWatch {
-    /// Takes one fresh read-out; whether it may be fused. Counts a new episode in `stats`.
+    /// Takes one fresh read-out; whether it may be fused. Counts a new episode in `stats`. Only
+    /// read-outs in flight count: a barometer frozen before the lift-off is declared after
+    /// [`BARO_STUCK_SAMPLES`] read-outs in flight, like one that froze in flight. A declared episode
+    /// lasts, on the ground as well, until a different read-out arrives.
     fn admit(&mut self, words: (u16, u16), on_ground: bool, stats: &mut MeasureStats) -> bool {
-        if self.last == Some(words) {
-            self.repeats = self.repeats.saturating_add(1);
-        } else {
-            *self = Self {
-                last: Some(words),
-                ..Self::default()
-            };
+        let same = self.last == Some(words);
+        self.last = Some(words);
+        if !same {
+            self.stuck = false;
         }
-        if !self.stuck && !on_ground && self.repeats + 1 >= BARO_STUCK_SAMPLES {
+        self.run = match (on_ground, same) {
+            (true, _) => 0,
+            (false, true) => self.run.saturating_add(1),
+            (false, false) => 1,
+        };
+        if !self.stuck && self.run >= BARO_STUCK_SAMPLES {
             self.stuck = true;
             stats.baro_stuck_episodes += 1;
         }
@@ -398,7 +403,8 @@ mod tests {
     fn a_frozen_barometer_in_flight_is_declared_stuck_until_a_new_read_out() {
         let (mut w, mut st) = (BaroWatch::default(), MeasureStats::default());
         let frozen = |_| (30_000, 28_000);
-        // The first BARO_STUCK_SAMPLES - 1 repeats still pass: nothing tells them from a calm sensor.
+        // The first BARO_STUCK_SAMPLES - 1 identical read-outs still pass: nothing tells them from a
+        // calm sensor.
         assert_eq!(
             feed(&mut w, &mut st, frozen, BARO_STUCK_SAMPLES - 1, false),
             BARO_STUCK_SAMPLES - 1
@@ -429,14 +435,21 @@ mod tests {
     }
 
     #[test]
-    fn a_still_barometer_on_the_ground_is_not_declared_stuck_but_is_at_lift_off() {
+    fn a_still_barometer_on_the_ground_is_not_declared_stuck_and_counts_from_the_lift_off() {
         let (mut w, mut st) = (BaroWatch::default(), MeasureStats::default());
         let frozen = |_| (30_000, 28_000);
         assert_eq!(feed(&mut w, &mut st, frozen, 1000, true), 1000);
         assert_eq!(st, MeasureStats::default());
-        // Still frozen after the lift-off: declared at the first read-out in flight.
+        // Still frozen after the lift-off: declared after BARO_STUCK_SAMPLES read-outs in flight.
+        assert_eq!(
+            feed(&mut w, &mut st, frozen, BARO_STUCK_SAMPLES - 1, false),
+            BARO_STUCK_SAMPLES - 1
+        );
+        assert_eq!(st.baro_stuck_episodes, 0);
         assert!(!w.admit((30_000, 28_000), false, &mut st));
-        assert_eq!(st.baro_stuck_episodes, 1);
+        assert_eq!((st.baro_stuck, st.baro_stuck_episodes), (1, 1));
+        // Back on the ground, still frozen: the episode goes on (the device has not recovered).
+        assert!(!w.admit((30_000, 28_000), true, &mut st));
     }
 
     #[test]

@@ -72,12 +72,13 @@ impl fmt::Display for ReplaySummary {
         write!(
             f,
             "replayed {} frames from {} bytes; {} bytes dropped, {} CRC errors; {} frames without IMU; \
-             barometer {} out of range, {} stuck ({} episodes)",
+             barometer {} before calibration, {} out of range, {} stuck ({} episodes)",
             self.frames,
             self.link.bytes_in,
             self.link.bytes_dropped,
             self.link.crc_errors,
             self.measure.imu_missing,
+            self.measure.baro_uncalibrated,
             self.measure.baro_rejected,
             self.measure.baro_stuck,
             self.measure.baro_stuck_episodes

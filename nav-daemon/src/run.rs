@@ -79,13 +79,14 @@ impl fmt::Display for RunSummary {
         write!(
             f,
             "{} frames, {} commands, {} CRC errors, {} bytes dropped, port opened {} times; \
-             {} frames without IMU; barometer {} out of range, {} stuck ({} episodes)",
+             {} frames without IMU; barometer {} before calibration, {} out of range, {} stuck ({} episodes)",
             self.frames,
             self.commands,
             self.crc_errors,
             self.bytes_dropped,
             self.opens,
             self.measure.imu_missing,
+            self.measure.baro_uncalibrated,
             self.measure.baro_rejected,
             self.measure.baro_stuck,
             self.measure.baro_stuck_episodes

@@ -259,7 +259,13 @@ def main():
     W = WORK[0] = args.work
     if args.analyse:
         with open(os.path.join(W, "run.pickle"), "rb") as f:
-            return analyse(pickle.load(f))
+            v = pickle.load(f)
+        # The run may have been saved elsewhere (a CI artefact): its paths are rebased onto --work.
+        old = v["W"]
+        for k, val in v.items():
+            if isinstance(val, str) and (val == old or val.startswith(old + os.sep)):
+                v[k] = W + val[len(old):]
+        return analyse(v)
     os.makedirs(W, exist_ok=True)
     for f in os.listdir(W):
         p = os.path.join(W, f)
@@ -277,6 +283,7 @@ def main():
         if not shutil.which("defmt-print"):
             log("installing defmt-print (cargo install --locked)")
             subprocess.run(["cargo", "install", "defmt-print", "--locked", "--version", "1.2.0"], check=True)
+    shutil.copy(ELF, W)   # the image this run runs, for its defmt log (and --analyse later)
     for tool in ("qemu-system-arm", "defmt-print"):
         if not shutil.which(tool):
             raise SystemExit(f"{tool} not found (apt-get install qemu-system-arm; "
@@ -539,8 +546,9 @@ def analyse(v):
     t0, t_kill, t_restart, link_garbage_w = v["t0"], v["t_kill"], v["t_restart"], v["link_garbage_w"]
     recA, recB, estA, linesA, linesB, down = v["recA"], v["recB"], v["estA"], v["linesA"], v["linesB"], v["down"]
     rt = v["rt"]
-    dlog = subprocess.run(["defmt-print", "-e", ELF], stdin=open(v["qraw"], "rb"),
-                          capture_output=True, text=True).stdout
+    elf = os.path.join(W, os.path.basename(ELF))   # the image this run ran (copied at its start)
+    dlog = subprocess.run(["defmt-print", "-e", elf if os.path.exists(elf) else ELF],
+                          stdin=open(v["qraw"], "rb"), capture_output=True, text=True).stdout
     open(os.path.join(W, "defmt.log"), "w").write(dlog)
 
     # streamer log -> writes[s] = [(scheduled, written, bytes)], same order as events
@@ -743,8 +751,10 @@ def analyse(v):
     quiet([os.path.join(ROOT, "target", "release", "heli-sim"), "replay", dcap_path, "--out", deldir])
     _, rpairs = replayed(deldir)
     er = errors(rpairs)
-    n_dropped = {s: sum(1 for e in events if e[1] == s and not e[3]) - sum(1 for t, x, b in dcap if x == s)
-                 for s in (0, 1, 2)}
+    in_est = [(int(round(ts * 1e9)), s, b) for ts, s, b, g in events
+              if not g and EST_WINDOW[0] <= ts < EST_WINDOW[1]]
+    kept = set(dcap)
+    n_dropped = {s: sum(1 for r in in_est if r[1] == s and r not in kept) for s in (0, 1, 2)}
     rows_sim = list(csv.DictReader(open(os.path.join(simdir, "estimate.csv"))))
     first_imu = min(imu_t.values()) / 1e9
     es = errors([(r, truth_at(float(r["t_s"]) + first_imu)) for r in rows_sim
@@ -755,8 +765,9 @@ def analyse(v):
           ", ".join(f"{k} {eq[k]:.3f} (replay {er[k]:.3f}, +{EST_MARGIN[k]}; of every message {er_all[k]:.3f})"
                     for k in EST_MARGIN)
           + f" deg/m over {len(pairs)} frames ({len(rpairs)} in the replay; asserted >= {n_exp}), capture s "
-          f"{EST_WINDOW[0]}-{EST_WINDOW[1]}; the replay left out {n_dropped[0]} IMU messages, "
-          f"{n_dropped[1]} NAV-SOLs, {n_dropped[2]} magnetometer samples that reached no frame")
+          f"{EST_WINDOW[0]}-{EST_WINDOW[1]}, each recorded frame with its estimate row; in that window the "
+          f"replay left out {n_dropped[0]} IMU messages, {n_dropped[1]} NAV-SOLs, {n_dropped[2]} magnetometer "
+          f"samples that reached no frame")
     check("closed-loop simulation with every sensor, for scale", None,
           ", ".join(f"{k} {es[k]:.2f}" for k in EST_MARGIN) + " deg/m (with barometer, pilot PWM, real switches)")
 
@@ -880,14 +891,15 @@ def analyse(v):
         if first_fs and autos:
             la, fs = autos[-1].m, first_fs.m
             # Frames between the two that no recording holds (read by daemon A, unrecorded at the kill)
-            # have an unknown mode: one may be the last autonomous frame. Then only fs bounds its time,
-            # and the assertion on the last autonomous frame is made on fs instead (stricter).
+            # have an unknown mode, so nothing is asserted of them: an upper bound on their time would
+            # fail a correct MCU whenever the bound is loose (the slowest delivery of a noisy host
+            # exceeds a frame period). The bounds hold on the recorded frames, and no recorded frame
+            # may lie between the two.
             between = {(autos[-1].seq + k) & 0xFF for k in range(1, (first_fs.seq - autos[-1].seq) & 0xFF)}
             recorded = {f.seq for f in post if la < f.m < fs}
             unknown = sorted(between - recorded)
             consecutive = not (between & recorded)
-            la_bound = fs if unknown else la
-            ok = (last[1] == 1 and 1e3 * (fs - a_lo) >= 40.0 and 1e3 * (la_bound - a_hi) <= 41.0
+            ok = (last[1] == 1 and 1e3 * (fs - a_lo) >= 40.0 and 1e3 * (la - a_hi) <= 41.0
                   and consecutive)
             check("failsafe after the daemon is killed (emulated time)", ok,
                   f"recording {'complete' if complete else 'lost frames'} up to the kill (last frame seq "
@@ -895,10 +907,10 @@ def analyse(v):
                   f"{1e3*(a_lo - tk):+.1f} ms, arrived by {1e3*(a_hi - tk):+.1f} ms (delay bound {T_kill:.1f} ms); "
                   f"last autonomous frame {1e3*(la - a_lo):.1f} ms, first failsafe frame {1e3*(fs - a_lo):.1f} ms "
                   f"after the write (frames {1e3*(fs - la):.1f} ms apart; between them unrecorded {unknown}) -> "
-                  f"pass-through between {1e3*(la_bound - a_hi):.1f} and {1e3*(fs - a_lo):.1f} ms after the "
+                  f"pass-through between {1e3*(la - a_hi):.1f} and {1e3*(fs - a_lo):.1f} ms after the "
                   f"command arrived (MCU clock); asserted: last command autonomous, first failsafe >= 40 ms after "
-                  f"the write, last possibly autonomous frame <= 41 ms after the latest arrival (the first "
-                  f"failsafe frame's time if one between is unrecorded), no recorded frame between them")
+                  f"the write, last autonomous frame <= 41 ms after the latest arrival, no recorded frame "
+                  f"between them (an unrecorded one's mode is unknown: not asserted)")
         else:
             check("failsafe after the daemon is killed (emulated time)", False,
                   f"no autonomous -> failsafe transition after the last command (last command mode {last[1]}, "

@@ -126,13 +126,24 @@ fn barometer_failure_keeps_the_altitude_error_within_the_papers_figure() {
     let st = result.measure_stats;
     assert_eq!(st.baro_stuck_episodes, 1, "{st:?}");
     assert!((625..=640).contains(&st.baro_stuck), "{st:?}");
-    let (_, fused, ..) = result
-        .filter_stats
-        .iter()
-        .find(|s| s.0 == "baro")
-        .copied()
-        .expect("baro stats");
-    assert!(fused <= 65 * 18, "baro fused {fused}: none after 65 s");
+    // None of them leaks into the filter: the same flight with a working barometer (`forward`, the
+    // same seed: the same read-out times) gives the filter exactly the read-outs it fused, gated,
+    // found invalid or too old here, plus those refused as stuck.
+    let ((_, working), _) = run_seed(Scenario::Forward, ProcessModel::Helicopter, 100.0, 1);
+    let to_filter = |r: &FlightResult| {
+        let (_, fused, gated, invalid, too_old) = r
+            .filter_stats
+            .iter()
+            .find(|s| s.0 == "baro")
+            .copied()
+            .expect("baro stats");
+        fused + gated + invalid + too_old
+    };
+    assert_eq!(
+        to_filter(&result) + st.baro_stuck,
+        to_filter(&working),
+        "{st:?}"
+    );
 }
 
 /// Both process models on the same flight: the model-aided one asserted, the baseline printed.
