@@ -985,7 +985,11 @@ def analyse(v):
     if l0 and l1 and r0 and r1:
         dl = (l1.mux_val - l0.mux_val) % 65536
         dr = (r1.mux_val - r0.mux_val) % 65536
-        around = [f for f in fa if l0.m - 0.5 <= f.m <= l1.m + 0.5]
+        # the recorded frames from the first to the last within 0.5 s of the window, contiguous in
+        # recording order: a heartbeat frame (IMU silent) carries its send time, which may be later
+        # than the next frame's IMU time, so a filter on f.m alone can cut one out of the middle
+        inside = [k for k, f in enumerate(fa) if l0.m - 0.5 <= f.m <= l1.m + 0.5]
+        around = fa[inside[0]:inside[-1] + 1] if inside else []
         # a command answering frame s is stale when it is processed after frame s+3 was sent (built
         # within 4 ms of its IMU time): surely if written after that, possibly if within T_back
         sure = maybe = n_c = 0
