@@ -815,24 +815,36 @@ def analyse(v):
           f"transit (max jitter {max(fwd):.2f} + 2 x fastest {fwd_min:.2f} + 4 = {t_sym:.2f} ms)")
     # Frame k shows the mode of the last command the MCU accepted, if that one arrived within the last
     # 40 ms (+1 ms servo update), else failsafe. A command answering frame s is accepted if it arrives
-    # before frame s+3 is sent; its arrival is in [a_lo, a_lo + T_back]; frames are built within 4 ms
-    # of their IMU time. So frame k's mode must be that of a command that possibly arrived before it,
-    # possibly was accepted and possibly was still in force; failsafe is allowed only if no command
-    # surely arrived, was surely accepted and was surely still in force.
+    # before frame s+3 is sent; its arrival is in [a_lo, a_lo + T_back]. A frame is built after its
+    # IMU message's first byte (f.m) and before the daemon read it less the fastest transit
+    # (f.t - cA): usually within 4 ms of f.m, but after a vCPU stall a burst of frames goes out late,
+    # built after commands that arrived meanwhile. So frame k's mode must be that of a command that
+    # possibly arrived before it was built, possibly was accepted and possibly was still in force;
+    # failsafe is allowed only if no command surely arrived, was surely accepted and was surely still
+    # in force, whenever in that interval the frame was built.
     G, TB = UART_GAP_MIN_MS / 1e3, T_back / 1e3
+
+    def built_by(fr):
+        """The latest MCU time frame fr can have been built at."""
+        return max(fr.m, fr.t - cA) + G
     viol, one = [], 0
     for f in win:
         k = idx[id(f)]
         allowed, sure = set(), False
-        for jj in range(max(0, k - 12), k):
+        # every command answering a frame of the last second (a burst after a delivery stall puts
+        # a dozen frames into 45 ms: a fixed count of frames back is not enough)
+        jj0 = k
+        while jj0 > 0 and fa[jj0 - 1].m > f.m - 1.0:
+            jj0 -= 1
+        for jj in range(jj0, k):
             c = cmd_of.get(jj)
             if not c:
                 continue
             a = c[0]
-            f3 = fa[jj + 3].m if jj + 3 < len(fa) else float("inf")
-            if a < f.m + G and a < f3 + G and a + TB + 0.041 > f.m:
+            f3_lo, f3_hi = (fa[jj + 3].m, built_by(fa[jj + 3])) if jj + 3 < len(fa) else (float("inf"),) * 2
+            if a < built_by(f) and a < f3_hi and a + TB + 0.041 > f.m:
                 allowed.add(c[1])
-            if a + TB < f.m and a + TB < f3 and a > f.m - 0.040:
+            if a + TB < f.m and a + TB < f3_lo and a > built_by(f) - 0.040:
                 sure = True
         if not sure:
             allowed.add(2)
@@ -899,7 +911,11 @@ def analyse(v):
             recorded = {f.seq for f in post if la < f.m < fs}
             unknown = sorted(between - recorded)
             consecutive = not (between & recorded)
-            ok = (last[1] == 1 and 1e3 * (fs - a_lo) >= 40.0 and 1e3 * (la - a_hi) <= 41.0
+            # the failsafe frame was built between its IMU time and its reading (daemon A's record, or
+            # the runner's after the kill) less the fastest transit: a burst after a stall goes out late
+            in_a = {id(f) for f in fa}
+            fs_hi = max(fs, first_fs.t - cA if id(first_fs) in in_a else first_fs.t + offM) + G
+            ok = (last[1] == 1 and 1e3 * (fs_hi - a_lo) >= 40.0 and 1e3 * (la - a_hi) <= 41.0
                   and consecutive)
             check("failsafe after the daemon is killed (emulated time)", ok,
                   f"recording {'complete' if complete else 'lost frames'} up to the kill (last frame seq "
@@ -908,8 +924,8 @@ def analyse(v):
                   f"last autonomous frame {1e3*(la - a_lo):.1f} ms, first failsafe frame {1e3*(fs - a_lo):.1f} ms "
                   f"after the write (frames {1e3*(fs - la):.1f} ms apart; between them unrecorded {unknown}) -> "
                   f"pass-through between {1e3*(la - a_hi):.1f} and {1e3*(fs - a_lo):.1f} ms after the "
-                  f"command arrived (MCU clock); asserted: last command autonomous, first failsafe >= 40 ms after "
-                  f"the write, last autonomous frame <= 41 ms after the latest arrival, no recorded frame "
+                  f"command arrived (MCU clock); asserted: last command autonomous, first failsafe built (by "
+                  f"{1e3*(fs_hi - a_lo):.1f} ms) >= 40 ms after the write, last autonomous frame <= 41 ms after the latest arrival, no recorded frame "
                   f"between them (an unrecorded one's mode is unknown: not asserted)")
         else:
             check("failsafe after the daemon is killed (emulated time)", False,
@@ -920,15 +936,23 @@ def analyse(v):
               f"{len(cmd_of)} commands recorded, {len(fdown)} frames read after the kill")
 
     # ---- resume after restart ------------------------------------------------------------------
+    # The daemon needs a second of IMU data at most (filter initialisation, then the autopilot's
+    # engage); QEMU's delivery stalls lose IMU messages (the MCU then sends heartbeat frames without
+    # one), so the bound is on the frames with an IMU message before the first autonomous one, and
+    # on the first frame being read promptly. The times are reported.
     auto_b = next((f for f in fb if f.mode == 1), None)
     if auto_b and fb:
         offB = min(f.t - imu_w[f.imu] for f in fb if f.imu in imu_w)
         t_first = fb[0].t - offB
         t_auto = auto_b.t - offB
-        check("autonomous again after the restart", t_auto - t_restart <= 1.0,
+        before = fb[:fb.index(auto_b)]
+        n_imu = sum(1 for f in before if f.imu in imu_w)
+        ok = n_imu <= 75 and t_first - t_restart <= 0.5
+        check("autonomous again after the restart", ok,
               f"first frame read {1e3*(t_first-t_restart):.0f} ms after the restart, first autonomous frame "
               f"{1e3*(t_auto-t_restart):.0f} ms after it (host clock; {1e3*(auto_b.m - offM - t_restart):.0f} ms "
-              f"on the MCU clock); asserted <= 1000 ms")
+              f"on the MCU clock), after {len(before)} frames, {n_imu} with an IMU message; asserted: first "
+              f"frame read <= 500 ms after the restart, <= 75 IMU frames (1 s) before the first autonomous")
     else:
         check("autonomous again after the restart", False, f"{len(fb)} frames, none autonomous")
 
