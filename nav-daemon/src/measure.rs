@@ -92,11 +92,13 @@ pub struct FrameInput {
 /// result; a device that stopped converting (or a bus that returns the last latched words) yields
 /// read-outs that are well-formed, in range and fresh, only frozen. The filter would fuse them as
 /// good, and no innovation gate sees them: the filter's own height follows the frozen one, which is
-/// wrong by every metre climbed since it froze. *Why these words and this length*: one D1 count is about 0.09 mbar (0.75 m), so a
-/// working sensor in flight, with the rotor's downwash and the helicopter's own motion on its port,
-/// does not repeat D1 and D2 exactly for 5 s; on the skids in still air it may, so the rule is not
-/// applied on the ground (the filter's ground constraint holds the height there anyway). The first
-/// different read-out ends the episode.
+/// wrong by every metre climbed since it froze.
+///
+/// *Why these words and this length*: one D1 count is about 0.09 mbar (0.75 m), so a working sensor
+/// in flight, with the rotor's downwash and the helicopter's own motion on its port, does not repeat
+/// D1 and D2 exactly for 5 s; on the skids in still air it may, so the rule is not applied on the
+/// ground (the filter's ground constraint holds the height there anyway). The first different
+/// read-out ends the episode.
 pub const BARO_STUCK_SAMPLES: u32 = 90;
 
 /// What the measurement layer refused to pass on, and why (the daemon reports these; the MCU's own
@@ -114,6 +116,21 @@ pub struct MeasureStats {
     pub baro_stuck: u64,
     /// Times the barometer was declared stuck.
     pub baro_stuck_episodes: u64,
+}
+
+impl core::fmt::Display for MeasureStats {
+    /// The counters as the daemon's and the simulator's summaries print them.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "{} frames without IMU; barometer {} before calibration, {} out of range, {} stuck ({} episodes)",
+            self.imu_missing,
+            self.baro_uncalibrated,
+            self.baro_rejected,
+            self.baro_stuck,
+            self.baro_stuck_episodes
+        )
+    }
 }
 
 /// Watches the barometer's raw read-outs for a frozen device ([`BARO_STUCK_SAMPLES`]).
@@ -262,10 +279,9 @@ impl Measure {
                     }
                 },
             };
-            let admitted =
-                reading.is_some() && self.baro_watch.admit((d1, d2), on_ground, &mut self.stats);
+            // Only valid read-outs reach the watch; a stuck one is refused there.
             let alt = reading
-                .filter(|_| admitted)
+                .filter(|_| self.baro_watch.admit((d1, d2), on_ground, &mut self.stats))
                 .and_then(|r| ms5534::altitude_m(r.pressure_pa(), self.cfg.baro_reference_pa));
             if let Some(alt) = alt {
                 push(

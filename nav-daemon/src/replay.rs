@@ -71,17 +71,12 @@ impl fmt::Display for ReplaySummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "replayed {} frames from {} bytes; {} bytes dropped, {} CRC errors; {} frames without IMU; \
-             barometer {} before calibration, {} out of range, {} stuck ({} episodes)",
+            "replayed {} frames from {} bytes; {} bytes dropped, {} CRC errors; {}",
             self.frames,
             self.link.bytes_in,
             self.link.bytes_dropped,
             self.link.crc_errors,
-            self.measure.imu_missing,
-            self.measure.baro_uncalibrated,
-            self.measure.baro_rejected,
-            self.measure.baro_stuck,
-            self.measure.baro_stuck_episodes
+            self.measure
         )
     }
 }

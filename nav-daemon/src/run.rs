@@ -78,18 +78,13 @@ impl fmt::Display for RunSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{} frames, {} commands, {} CRC errors, {} bytes dropped, port opened {} times; \
-             {} frames without IMU; barometer {} before calibration, {} out of range, {} stuck ({} episodes)",
+            "{} frames, {} commands, {} CRC errors, {} bytes dropped, port opened {} times; {}",
             self.frames,
             self.commands,
             self.crc_errors,
             self.bytes_dropped,
             self.opens,
-            self.measure.imu_missing,
-            self.measure.baro_uncalibrated,
-            self.measure.baro_rejected,
-            self.measure.baro_stuck,
-            self.measure.baro_stuck_episodes
+            self.measure
         )
     }
 }

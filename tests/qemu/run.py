@@ -824,9 +824,12 @@ def analyse(v):
     # in force, whenever in that interval the frame was built.
     G, TB = UART_GAP_MIN_MS / 1e3, T_back / 1e3
 
+    in_a = {id(f) for f in fa}
+
     def built_by(fr):
-        """The latest MCU time frame fr can have been built at."""
-        return max(fr.m, fr.t - cA) + G
+        """The latest MCU time frame fr can have been built at: its reading (daemon A's record, or the
+        runner's after the kill, on the host clock) less the fastest transit."""
+        return max(fr.m, fr.t - cA if id(fr) in in_a else fr.t + offM) + G
     viol, one = [], 0
     for f in win:
         k = idx[id(f)]
@@ -911,10 +914,8 @@ def analyse(v):
             recorded = {f.seq for f in post if la < f.m < fs}
             unknown = sorted(between - recorded)
             consecutive = not (between & recorded)
-            # the failsafe frame was built between its IMU time and its reading (daemon A's record, or
-            # the runner's after the kill) less the fastest transit: a burst after a stall goes out late
-            in_a = {id(f) for f in fa}
-            fs_hi = max(fs, first_fs.t - cA if id(first_fs) in in_a else first_fs.t + offM) + G
+            # the failsafe frame was built by built_by(first_fs): a burst after a stall goes out late
+            fs_hi = built_by(first_fs)
             ok = (last[1] == 1 and 1e3 * (fs_hi - a_lo) >= 40.0 and 1e3 * (la - a_hi) <= 41.0
                   and consecutive)
             check("failsafe after the daemon is killed (emulated time)", ok,
@@ -958,13 +959,6 @@ def analyse(v):
 
     # ---- garbage -------------------------------------------------------------------------------
 
-    def mux_pair(mid, t_host, settle):
-        """The last value of mux slot `mid` surely sampled before t_host and the first one surely
-        sampled settle s after it (a frame samples its counter between f.m and f.m + settle)."""
-        tm = t_host + offM
-        before = [f for f in allf if f.mux_id == mid and f.m < tm - settle]
-        aft = [f for f in allf if f.mux_id == mid and f.m > tm + settle]
-        return (before[-1] if before else None), (aft[0] if aft else None)
 
     # A NAV-SOL that a QEMU delivery stall cut is dropped whole (60 bytes), but its bytes are counted
     # as they trickle in: between its write (wm, on the MCU clock with the fastest delivery) and
@@ -978,18 +972,19 @@ def analyse(v):
     nav = [(w + offM, struct.unpack_from("<I", b, 6)[0]) for s, w, b in writes[1]]
     lost_nav = [wm for wm, it in nav if not any(f.fresh & 4 and f.itow == it for f in allf)]
 
-    def clean_edge(mid, t_host, before):
-        """The counter frame of slot `mid` nearest the garbage write, surely sampled before the garbage
-        arrived or surely after, that no cut NAV-SOL straddles, within 2 s."""
+    def mux_pair(mid, t_host, avoid=()):
+        """The counter frames of mux slot `mid` nearest the write at t_host (host clock), within 2 s:
+        the last one surely sampled before the write's bytes arrived and the first one surely sampled
+        after (a frame samples its counter between f.m and f.m + D), neither within D of an event
+        written at a time in `avoid` (MCU clock)."""
         tm = t_host + offM
-        if before:
-            cands = [f for f in reversed(allf) if f.mux_id == mid and tm - 2 < f.m < tm - D]
-        else:
-            cands = [f for f in allf if f.mux_id == mid and tm + D < f.m < tm + D + 2]
-        return next((f for f in cands if not any(wm - D < f.m < wm + D for wm in lost_nav)), None)
+        clear = lambda f: f.mux_id == mid and not any(wm - D < f.m < wm + D for wm in avoid)
+        before = next((f for f in reversed(allf) if tm - 2 < f.m < tm - D and clear(f)), None)
+        after = next((f for f in allf if tm + D < f.m < tm + D + 2 and clear(f)), None)
+        return before, after
 
-    d0, d1 = clean_edge(0x14, gps_garbage_w, True), clean_edge(0x14, gps_garbage_w, False)
-    k0, k1 = mux_pair(0x13, gps_garbage_w, settle=D)
+    d0, d1 = mux_pair(0x14, gps_garbage_w, avoid=lost_nav)
+    k0, k1 = mux_pair(0x13, gps_garbage_w)
     if d0 and d1 and k0 and k1:
         cut = [wm for wm in lost_nav if d0.m < wm and wm + D < d1.m]
         dd = (d1.mux_val - d0.mux_val) % 65536
@@ -1004,8 +999,8 @@ def analyse(v):
     else:
         check("garbage on the GPS port dropped and counted, nothing else lost", False,
               "no counter frames clear of cut NAV-SOLs within 2 s of the garbage")
-    l0, l1 = mux_pair(0x1A, link_garbage_w, settle=D)   # garbage is delayed like any delivery
-    r0, r1 = mux_pair(0x19, link_garbage_w, settle=D)
+    l0, l1 = mux_pair(0x1A, link_garbage_w)   # garbage is delayed like any delivery
+    r0, r1 = mux_pair(0x19, link_garbage_w)
     if l0 and l1 and r0 and r1:
         dl = (l1.mux_val - l0.mux_val) % 65536
         dr = (r1.mux_val - r0.mux_val) % 65536

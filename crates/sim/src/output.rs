@@ -98,11 +98,7 @@ pub fn finish(
             "\nfilter {name:8}: {fused} fused, {gated} gated, {invalid} invalid, {too_old} too old"
         ));
     }
-    let m = &result.measure_stats;
-    table.push_str(&format!(
-        "\nmeasure : {} frames without IMU; barometer {} before calibration, {} out of range, {} stuck ({} episodes)",
-        m.imu_missing, m.baro_uncalibrated, m.baro_rejected, m.baro_stuck, m.baro_stuck_episodes
-    ));
+    table.push_str(&format!("\nmeasure : {}", result.measure_stats));
     table.push_str(&format!(
         "\nframes: {} sent, {} decoded, {} CRC errors\ntimestamp error: p50 {:.1} µs, p99 {:.1} µs\nlatency IMU → servo: p50 {:.2} ms, p99 {:.2} ms\nwrote report.json, {} plots, truth/estimate/gps/baro CSV, pins.cap, link.cap in {}",
         result.frames_sent,
