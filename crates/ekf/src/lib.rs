@@ -7,4 +7,5 @@ pub mod geodesy;
 pub mod notch;
 pub mod process;
 mod ring;
+pub mod site;
 pub mod update;
