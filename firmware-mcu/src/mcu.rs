@@ -203,6 +203,8 @@ pub struct Mcu {
     gps_seen: u32,
     gps_sent: u32,
     gps_acks: u32,
+    /// Week of the latest NAV-SOL with wknSet (0: none yet), for the mux slot.
+    gps_week: u16,
     switches_reported: u8,
     switches_pending: Option<(u8, u32)>,
     switches_seen: u32,
@@ -240,6 +242,7 @@ impl Mcu {
             gps_seen: 0,
             gps_sent: 0,
             gps_acks: 0,
+            gps_week: 0,
             switches_reported: 0,
             switches_pending: None,
             switches_seen: 0,
@@ -483,6 +486,7 @@ impl Mcu {
             MuxId::ImuAccelGainScale => self.imu_gains[1],
             MuxId::ImuMagGainScale => self.imu_gains[2],
             MuxId::SensorsAbsent => u16::from(self.sensors_absent),
+            MuxId::GpsWeek => self.gps_week,
             MuxId::ImuChecksumErrors => low(self.health.imu_checksum_errors),
             MuxId::ImuBytesDropped => low(imu.bytes_dropped),
             MuxId::ImuMissedMessages => low(self.health.imu_missed),
@@ -541,6 +545,9 @@ impl Mcu {
         if let Some(m) = fresh(&ch.gps, &mut self.gps_seen) {
             match ubx::decode_frame(m.bytes()).and_then(|f| UbxMessage::decode(&f)) {
                 Ok(UbxMessage::NavSol(sol)) => {
+                    if sol.flags & ubx::flags::WKN_SET != 0 {
+                        self.gps_week = u16::try_from(sol.week).unwrap_or(0);
+                    }
                     let value = GpsField {
                         ecef_cm: sol.ecef_cm,
                         ecef_vel_cmps: sol.ecef_vel_cmps,

@@ -11,10 +11,12 @@
 
 use heli_ekf::filter::{Aid, TimedAid};
 use heli_ekf::process::ImuSample;
+use heli_ekf::site::GpsTime;
 use heli_protocol::{Fresh, Mode, MuxId, SensorFrame, Status};
 use heli_sensors::gx1::{GainScales, Gx1Message0C, TickPeriod};
 use heli_sensors::hmr2300::counts_to_tesla;
 use heli_sensors::ms5534::{self, Calibration};
+use heli_sensors::ubx::flags;
 use nalgebra::Vector3;
 
 use crate::timebase::TimeBase;
@@ -178,6 +180,8 @@ pub struct Measure {
     calibration: Option<Calibration>,
     baro_watch: BaroWatch,
     stats: MeasureStats,
+    /// The GPS week from the multiplexed slot (0 there: not known).
+    gps_week: Option<u16>,
 }
 
 impl Measure {
@@ -190,6 +194,7 @@ impl Measure {
             calibration: None,
             baro_watch: BaroWatch::default(),
             stats: MeasureStats::default(),
+            gps_week: None,
             cfg,
         }
     }
@@ -221,6 +226,7 @@ impl Measure {
             Some(MuxId::ImuGyroGainScale) if v != 0 => self.gains.gyro = v,
             Some(MuxId::ImuAccelGainScale) if v != 0 => self.gains.accel = v,
             Some(MuxId::ImuMagGainScale) if v != 0 => self.gains.mag = v,
+            Some(MuxId::GpsWeek) if v != 0 => self.gps_week = Some(v),
             _ => {}
         }
         if self.calibration.is_none() {
@@ -307,7 +313,17 @@ impl Measure {
                         ecef_vel_mps: cm(g.ecef_vel_cmps),
                         p_acc_m: f64::from(g.p_acc_cm) * 0.01,
                         s_acc_mps: f64::from(g.s_acc_cmps) * 0.01,
-                        fix_ok: g.fix == 3 && g.flags & 0x01 != 0,
+                        fix_ok: g.fix == 3 && g.flags & flags::GPS_FIX_OK != 0,
+                        time: self
+                            .gps_week
+                            .filter(|_| {
+                                let set = flags::WKN_SET | flags::TOW_SET;
+                                g.flags & set == set
+                            })
+                            .map(|week| GpsTime {
+                                week,
+                                tow_s: f64::from(g.itow_ms) * 1e-3,
+                            }),
                     },
                 },
             );

@@ -216,6 +216,16 @@ pub fn estimate_csv_header() -> String {
             "cmd_col_us",
             "cmd_ped_us",
             "cmd_throttle_us",
+            "sigma_n_m",
+            "sigma_e_m",
+            "sigma_d_m",
+            "sigma_vn_mps",
+            "sigma_ve_mps",
+            "sigma_vd_mps",
+            "sigma_att_n_deg",
+            "sigma_att_e_deg",
+            "sigma_att_d_deg",
+            "heading_known",
         ]
         .map(String::from),
     );
@@ -246,6 +256,15 @@ pub fn estimate_csv_row(nav: &NavLoop, outcome: &FrameOutcome) -> String {
     cells.push(u8::from(outcome.input.imu_gap).to_string());
     cells.push(cmd.map_or("none", |c| c.mode.name()).to_owned());
     cells.extend((0..SERVO_CHANNELS).map(|k| cmd.map_or(0, |c| c.servo_us[k]).to_string()));
+    let sig = nav.filter.ned_sigmas();
+    cells.extend(
+        sig.position_m
+            .iter()
+            .chain(&sig.velocity_mps)
+            .map(|v| f(*v)),
+    );
+    cells.extend(sig.attitude_rad.iter().map(|v| f(v.to_degrees())));
+    cells.push(u8::from(nav.filter.heading_known()).to_string());
     cells.join(",")
 }
 

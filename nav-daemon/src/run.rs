@@ -113,6 +113,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     }
     let autopilot = crate::autopilot::from_settings(&s)
         .map_err(|e| RunError::Settings(SettingsError::Config(format!("controller: {e}"))))?;
+    if s.ekf.mag_reference == heli_ekf::filter::MagReference::Learn {
+        eprintln!(
+            "nav-daemon: warning: estimator.mag_reference_ut = \"learn\": the heading at power-up is \
+             taken as north; the autopilot will fly on that heading, not the true one"
+        );
+    }
     let mut nav = NavLoop::new(s.ekf, s.measure, autopilot);
     let mut decoder = StreamDecoder::<SensorFrame>::new();
     let mut summary = RunSummary::default();
@@ -209,7 +215,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 0
             };
             eprintln!(
-                "nav-daemon: {:.1} frames/s, CRC errors {}, bytes dropped {}, gated {}, barometer out of range {} stuck {}{}, loop {} µs mean {} µs max, healthy {}",
+                "nav-daemon: {:.1} frames/s, CRC errors {}, bytes dropped {}, gated {}, barometer out of range {} stuck {}{}, loop {} µs mean {} µs max, heading {}, healthy {}",
                 window_frames as f64 / window.as_secs_f64(),
                 stats.crc_errors,
                 stats.bytes_dropped,
@@ -219,6 +225,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 if nav.measure().baro_stuck() { " (now)" } else { "" },
                 mean,
                 loop_max_us,
+                heading_text(nav.filter().heading_status()),
                 nav.filter().healthy()
             );
             if let Some(r) = recorder.as_mut() {
@@ -245,4 +252,24 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         let _ = out.flush();
     }
     Ok(summary)
+}
+
+/// The heading's state for the health line: aligned (and on what), or what it waits for.
+fn heading_text(h: &heli_ekf::filter::HeadingStatus) -> String {
+    match (h.aligned_by_rad, h.site_field, h.last_wmm_error) {
+        (Some(_), Some(f), _) if f.date_clamped => format!(
+            "aligned (declination {:.1}°, WMM at the nearest date it covers)",
+            f.declination_rad().to_degrees()
+        ),
+        (Some(_), Some(f), _) => {
+            format!(
+                "aligned (declination {:.1}°)",
+                f.declination_rad().to_degrees()
+            )
+        }
+        (Some(_), None, _) => "aligned".to_owned(),
+        (None, Some(_), _) => "unknown (averaging the magnetometer)".to_owned(),
+        (None, None, Some(e)) => format!("unknown (no site field: {e})"),
+        (None, None, None) => "unknown (waiting for a GPS fix with a date)".to_owned(),
+    }
 }

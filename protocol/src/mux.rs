@@ -3,8 +3,8 @@
 //! Values that change rarely (the barometer's calibration words, the IMU's gain scales, the firmware
 //! version) or only matter as trends (error counters) share one 3-byte slot. The MCU cycles through
 //! [`MUX_CYCLE`], one id per frame, so at 75 Hz every value is refreshed every
-//! `MUX_CYCLE.len() / 75` s (0.29 s). Counters are the low 16 bits of the MCU's 32-bit counters: a
-//! receiver takes differences modulo 2^16 between two sightings (less than 65536 events per 0.29 s).
+//! `MUX_CYCLE.len() / 75` s (0.31 s). Counters are the low 16 bits of the MCU's 32-bit counters: a
+//! receiver takes differences modulo 2^16 between two sightings (less than 65536 events per 0.31 s).
 
 /// What a multiplexed value means. The wire value is the discriminant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -28,6 +28,10 @@ pub enum MuxId {
     ImuMagGainScale = 0x07,
     /// Sensors that did not answer at start-up: bit 0 IMU, 1 GPS, 2 magnetometer, 3 barometer.
     SensorsAbsent = 0x08,
+    /// GPS week number of the latest NAV-SOL whose week was set (wknSet), continuous since
+    /// 1980-01-06; 0: not known yet. With the frame's iTOW it dates the fix (the daemon evaluates
+    /// the World Magnetic Model on that date).
+    GpsWeek = 0x09,
     /// IMU messages that failed their checksum.
     ImuChecksumErrors = 0x10,
     /// Bytes the IMU receiver discarded while resynchronising.
@@ -57,7 +61,7 @@ pub enum MuxId {
 }
 
 /// The order in which the MCU sends the multiplexed values, one per frame.
-pub const MUX_CYCLE: [MuxId; 22] = [
+pub const MUX_CYCLE: [MuxId; 23] = [
     MuxId::BaroW1,
     MuxId::BaroW2,
     MuxId::BaroW3,
@@ -67,6 +71,7 @@ pub const MUX_CYCLE: [MuxId; 22] = [
     MuxId::ImuAccelGainScale,
     MuxId::ImuMagGainScale,
     MuxId::SensorsAbsent,
+    MuxId::GpsWeek,
     MuxId::ImuChecksumErrors,
     MuxId::ImuBytesDropped,
     MuxId::ImuMissedMessages,
@@ -96,6 +101,7 @@ impl MuxId {
             0x06 => ImuAccelGainScale,
             0x07 => ImuMagGainScale,
             0x08 => SensorsAbsent,
+            0x09 => GpsWeek,
             0x10 => ImuChecksumErrors,
             0x11 => ImuBytesDropped,
             0x12 => ImuMissedMessages,

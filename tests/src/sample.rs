@@ -66,6 +66,8 @@ fn mux_value(id: MuxId) -> u16 {
         MuxId::ImuGyroGainScale => 10_000,
         MuxId::ImuAccelGainScale => 8_500,
         MuxId::ImuMagGainScale => 2_000,
+        // 2026-12-18.
+        MuxId::GpsWeek => 2449,
         _ => 0,
     }
 }
@@ -113,10 +115,12 @@ pub fn sample_frames() -> Vec<SensorFrame> {
         let mut fresh = Fresh::MAG_VALID | Fresh::BARO_VALID | Fresh::GPS_VALID;
         if mag_n != last.0 {
             fresh |= Fresh::MAG_FRESH;
+            // The World Magnetic Model's field at Paris at the end of 2026, 20.9 N, 0.7 E,
+            // 43.7 µT down (150 counts per µT), the unit level and facing north.
             mag_counts = [
-                3150 + noise.around(5) as i16,
-                noise.around(5) as i16,
-                6300 + noise.around(5) as i16,
+                3135 + noise.around(5) as i16,
+                104 + noise.around(5) as i16,
+                6555 + noise.around(5) as i16,
             ];
         }
         if baro_n != last.1 {

@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use heli_ekf::aids::Source;
-use heli_ekf::filter::{EkfConfig, NotchConfig};
+use heli_ekf::filter::{EkfConfig, MagReference, NotchConfig};
 use heli_ekf::process::{ImuInputNoise, ProcessModel};
 use heli_model::state as s;
 use heli_model::{ParamError, Parameters};
@@ -235,9 +235,11 @@ fn estimator(cx: Ctx<'_>, e: Option<&raw::RawEstimator>, ekf: &mut EkfConfig) ->
     )?;
     if let Some(v) = &e.mag_reference_ut {
         let key = "estimator.mag_reference_ut";
-        let expected = "\"learn\" or [north, east, down] in µT with a magnitude from 10 to 100 µT";
-        ekf.mag_reference_ned_t = match v {
-            Value::String(s) if s == "learn" => None,
+        let expected =
+            "\"wmm\", [north, east, down] in µT with a magnitude from 10 to 100 µT, or \"learn\"";
+        ekf.mag_reference = match v {
+            Value::String(s) if s == "wmm" => MagReference::Wmm,
+            Value::String(s) if s == "learn" => MagReference::Learn,
             Value::Array(_) => {
                 let ut: [f64; 3] =
                     cx.array(key, v, "numbers of µT (north, east, down)", |k, x| {
@@ -247,7 +249,7 @@ fn estimator(cx: Ctx<'_>, e: Option<&raw::RawEstimator>, ekf: &mut EkfConfig) ->
                 if !(10.0..=100.0).contains(&field.norm()) {
                     return Err(cx.invalid(key, expected, show(v)));
                 }
-                Some(field * 1e-6)
+                MagReference::Fixed(field * 1e-6)
             }
             other => return Err(cx.invalid(key, expected, show(other))),
         };
@@ -351,6 +353,12 @@ fn noise(cx: Ctx<'_>, n: Option<&raw::RawNoise>, ekf: &mut EkfConfig) -> R<()> {
     )?;
     ekf.mag_sigma_t = 1e-6 * pos("mag_sigma_ut", &n.mag_sigma_ut, ekf.mag_sigma_t * 1e6, "µT")?;
     ekf.baro_sigma_m = pos("baro_sigma_m", &n.baro_sigma_m, ekf.baro_sigma_m, unit::M)?;
+    ekf.baro_drift_sigma_m = pos(
+        "baro_drift_sigma_m",
+        &n.baro_drift_sigma_m,
+        ekf.baro_drift_sigma_m,
+        unit::M,
+    )?;
     ekf.gps_pos_sigma_min_m = pos(
         "gps_pos_sigma_min_m",
         &n.gps_pos_sigma_min_m,

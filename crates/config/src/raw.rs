@@ -108,6 +108,7 @@ pub(crate) struct RawNoise {
     pub gyro_sigma_radps: Leaf,
     pub mag_sigma_ut: Leaf,
     pub baro_sigma_m: Leaf,
+    pub baro_drift_sigma_m: Leaf,
     pub gps_pos_sigma_min_m: Leaf,
     pub gps_vel_sigma_min_mps: Leaf,
     pub imu_accel_density_mps2_per_rthz: Leaf,

@@ -7,7 +7,7 @@ use heli_config::{
     SerialConfig, MCU_COMMAND_TIMEOUT_MS,
 };
 use heli_ekf::aids::Source;
-use heli_ekf::filter::{EkfConfig, NotchConfig};
+use heli_ekf::filter::{EkfConfig, MagReference, NotchConfig};
 use heli_ekf::process::ProcessModel;
 use heli_model::Parameters;
 use heli_sensors::gx1::{GainScales, TickPeriod};
@@ -456,7 +456,12 @@ fn out_of_range_values_are_rejected_with_their_key() {
         (
             "[estimator]\nmag_reference_ut = [1.0, 0.0, 0.0]",
             "estimator.mag_reference_ut",
-            "expected \"learn\" or [north, east, down] in µT with a magnitude from 10 to 100 µT, found [1.0, 0.0, 0.0]",
+            "expected \"wmm\", [north, east, down] in µT with a magnitude from 10 to 100 µT, or \"learn\", found [1.0, 0.0, 0.0]",
+        ),
+        (
+            "[estimator]\nmag_reference_ut = \"north\"",
+            "estimator.mag_reference_ut",
+            "expected \"wmm\", [north, east, down] in µT with a magnitude from 10 to 100 µT, or \"learn\", found \"north\"",
         ),
         (
             "[estimator]\nmag_reference_ut = [20.0, 1.0]",
@@ -566,7 +571,7 @@ fn missing_optional_sections_use_defaults() {
     assert_eq!(cfg.serial.baud, 230_400);
     assert_eq!(cfg.link.command_timeout_ms, 40);
     assert_eq!(cfg.ekf.history_s, 0.6);
-    assert_eq!(cfg.ekf.mag_reference_ned_t, None);
+    assert_eq!(cfg.ekf.mag_reference, MagReference::Wmm, "the default");
     assert_eq!(
         cfg.ekf.notches,
         vec![NotchConfig {
@@ -619,7 +624,9 @@ max_tilt_deg = 15
     let cfg = load_ok("alternatives", &text);
     assert_eq!(cfg.ekf.process_model, ProcessModel::Kinematic);
     assert_eq!(cfg.ekf.history_s, 1.0);
-    let m = cfg.ekf.mag_reference_ned_t.expect("a reference");
+    let MagReference::Fixed(m) = cfg.ekf.mag_reference else {
+        panic!("a configured field: {:?}", cfg.ekf.mag_reference)
+    };
     assert!((m - nalgebra::Vector3::new(21e-6, 0.5e-6, 42e-6)).norm() < 1e-15);
     assert_eq!(cfg.tick_period, TickPeriod::from_10mhz_cycles(32_768));
     assert_eq!(
@@ -654,4 +661,22 @@ max_tilt_deg = 15
     assert_eq!(cfg.baro.reference, BaroReference::Pa(101_325.0));
     assert!((cfg.control.hover_yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-15);
     assert!((cfg.control.max_tilt_rad - 15f64.to_radians()).abs() < 1e-15);
+}
+
+#[test]
+fn the_magnetic_reference_is_the_wmm_unless_configured_or_learned_by_choice() {
+    for (value, expected) in [
+        ("\"wmm\"", MagReference::Wmm),
+        ("\"learn\"", MagReference::Learn),
+    ] {
+        let text = format!(
+            "{}\n[estimator]\nmag_reference_ut = {value}\n",
+            airframe_only()
+        );
+        assert_eq!(load_ok("mag", &text).ekf.mag_reference, expected);
+    }
+    // The shipped airframe file takes the field from the World Magnetic Model.
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/paper-heli.toml");
+    let cfg = heli_config::load(Path::new(shipped)).expect("the shipped file loads");
+    assert_eq!(cfg.ekf.mag_reference, MagReference::Wmm);
 }

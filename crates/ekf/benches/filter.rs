@@ -158,6 +158,11 @@ fn bench_step(c: &mut Criterion) {
                             p_acc_m: 2.0,
                             s_acc_mps: 0.2,
                             fix_ok: true,
+                            // 2026-12-18 12:00 (GPS): the magnetic model's date.
+                            time: Some(heli_ekf::site::GpsTime {
+                                week: 2449,
+                                tow_s: 475_200.0,
+                            }),
                         },
                     },
                 ];

@@ -38,12 +38,15 @@ use heli_model::{Controls, Parameters};
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
 use crate::aids::{self, Source};
-use crate::geodesy::LocalNed;
+use crate::geodesy::{ecef_to_geodetic, LocalNed};
+pub use crate::heading::MagReference;
+use crate::heading::{rotate_heading, FrameFieldMean, ALIGN_SIGMA_RAD};
 use crate::notch::ImuNotches;
 use crate::process::{
     self, advance, ImuInputNoise, ImuSample, Inputs, Linearisation, ProcessModel,
 };
 use crate::ring::Ring;
+use crate::site::{self, GpsTime, SiteError, SiteField};
 use crate::update::{
     all_finite, bound_diagonal, chi2_quantile, fuse_buffered, project_unit_quaternion, Cov,
     CovPair, Outcome, Vector,
@@ -81,8 +84,11 @@ pub struct EkfConfig {
     pub gyro_sigma_radps: f64,
     /// Magnetometer measurement noise, T.
     pub mag_sigma_t: f64,
-    /// Barometer altitude noise, m.
+    /// Barometer altitude noise, m (white: each read-out's own).
     pub baro_sigma_m: f64,
+    /// The barometer's error that no averaging removes over a flight, m (1σ): its zero's
+    /// quantisation, the weather's pressure change. Reported, not fused ([`Filter::ned_sigmas`]).
+    pub baro_drift_sigma_m: f64,
     /// Smallest GPS position noise used (the receiver's pAcc is used when larger), m.
     pub gps_pos_sigma_min_m: f64,
     /// Smallest GPS velocity noise used (sAcc when larger), m/s.
@@ -93,9 +99,8 @@ pub struct EkfConfig {
     pub gate_probability: [f64; 6],
     /// How far back late aids are fused, s.
     pub history_s: f64,
-    /// The earth's magnetic field in NED at the flying site, T; `None`: learned at initialisation
-    /// (heading then starts at 0, i.e. the frame's north is the initial heading).
-    pub mag_reference_ned_t: Option<Vector3<f64>>,
+    /// The earth's field the magnetometer is measured against (and the heading aligned on).
+    pub mag_reference: MagReference,
     /// Notches applied to the six IMU channels.
     pub notches: Vec<NotchConfig>,
     /// IMU sample rate, Hz (for the notches).
@@ -124,6 +129,9 @@ pub enum Aid {
         s_acc_mps: f64,
         /// A 3D fix with gpsFixOK.
         fix_ok: bool,
+        /// The solution's GPS time, when the receiver knows it (week and time of week set): the date
+        /// the World Magnetic Model is evaluated on.
+        time: Option<GpsTime>,
     },
 }
 
@@ -213,7 +221,31 @@ struct Aiding {
     p_max: Vector,
     gps_frame: Option<LocalNed>,
     baro_reference_m: Option<f64>,
+    /// The field the magnetometer is fused against: set when the heading is aligned on it (none
+    /// before: no magnetometer sample is fused while the heading is unknown).
     mag_reference: Option<Vector3<f64>>,
+    /// Per-axis variance of the last fused fix's correlated error, m² ([`Filter::ned_sigmas`]).
+    gps_correlated_var_m2: f64,
+    /// The barometer has been fused (its drift then bounds the height's accuracy).
+    baro_fused: bool,
+}
+
+/// pAcc² over one horizontal axis's error variance: pAcc is a 3D figure, σ_v = 1.5 σ_h.
+const GPS_ACCURACY_PER_HORIZONTAL_AXIS2: f64 = 2.0 + 1.5 * 1.5;
+
+/// How the heading was found, and what is known of the site's field.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct HeadingStatus {
+    /// The field the heading will be aligned on, once known (WMM at the first fix, or configured).
+    pub site_field: Option<SiteField>,
+    /// The heading offset applied at the alignment, rad (`None`: not aligned yet).
+    pub aligned_by_rad: Option<f64>,
+    /// Filter time of the alignment, s.
+    pub aligned_at_s: Option<f64>,
+    /// GPS fixes whose position or time the magnetic model could not use.
+    pub wmm_errors: u64,
+    /// The last such error.
+    pub last_wmm_error: Option<SiteError>,
 }
 
 /// The estimator.
@@ -239,6 +271,9 @@ pub struct Filter {
     gyro_failures: u64,
     /// The linearisation of the interval being integrated (held in place: 9 kB).
     lin: Linearisation,
+    /// The measured field in the filter's frame, while the heading is unknown.
+    frame_field: FrameFieldMean,
+    heading: HeadingStatus,
 }
 
 /// Consecutive bit-identical gyro samples after which the gyro is declared stuck (0.2 s at 75 Hz):
@@ -268,12 +303,27 @@ impl Filter {
             gyro_repeat: (Vector3::repeat(f64::NAN), 0),
             gyro_failures: 0,
             lin: Linearisation::empty(),
+            frame_field: FrameFieldMean::default(),
+            heading: HeadingStatus {
+                site_field: match cfg.mag_reference {
+                    MagReference::Fixed(field_ned_t) => Some(SiteField {
+                        field_ned_t,
+                        declination_sigma_rad: 0.0,
+                        inclination_sigma_rad: 0.0,
+                        date_clamped: false,
+                    }),
+                    _ => None,
+                },
+                ..HeadingStatus::default()
+            },
             aiding: Aiding {
                 p_min: sq(&cfg.p_min_sigma),
                 p_max: sq(&cfg.p_max_sigma),
                 gps_frame: None,
                 baro_reference_m: None,
-                mag_reference: cfg.mag_reference_ned_t,
+                mag_reference: None,
+                gps_correlated_var_m2: 0.0,
+                baro_fused: false,
                 cfg,
             },
         }
@@ -346,12 +396,49 @@ impl Filter {
         self.aiding.gps_frame.as_ref()
     }
 
-    /// Whether the estimate is fit to fly on: finite, and its attitude and velocity uncertainty small.
+    /// The estimate's standard deviations in NED (position, velocity, attitude), with what the
+    /// filter cannot see added to the position's: the aids' correlated errors.
+    ///
+    /// *Why.* The filter fuses every GPS fix and barometer read-out as if its error were new; the
+    /// receiver's error is correlated over tens of seconds and the barometer's drift over the
+    /// flight, so its covariance shrinks below what the aids are worth and the true error leaves
+    /// its 2σ most of the time (29 % coverage horizontally in a simulated hover). Modelling those
+    /// errors as states would add states the paper's filter does not have; raising the variance
+    /// itself (a floor) keeps the 2σ honest but raises the gain and lets more white noise through
+    /// (5 % worse horizontally). So the *reported* σ is that of a consider filter: P plus the
+    /// variance of the unestimated correlated errors (GPS: the horizontal share of the last fused
+    /// fix's pAcc; barometer: `baro_drift_sigma_m`, once fused), and the gains stay the filter's.
+    pub fn ned_sigmas(&self) -> crate::uncertainty::NedSigmas {
+        let mut sig = crate::uncertainty::ned_sigmas(&self.est.x, self.est.p.current());
+        let a = &self.aiding;
+        for k in 0..2 {
+            sig.position_m[k] = sig.position_m[k].hypot(a.gps_correlated_var_m2.sqrt());
+        }
+        if a.baro_fused {
+            sig.position_m[2] = sig.position_m[2].hypot(a.cfg.baro_drift_sigma_m);
+        }
+        sig
+    }
+
+    /// Whether the heading is known: aligned on the site's field (or, with [`MagReference::Learn`],
+    /// taken as 0 at initialisation).
+    pub fn heading_known(&self) -> bool {
+        self.aiding.mag_reference.is_some()
+    }
+
+    /// The heading's source and the site's field.
+    pub fn heading_status(&self) -> &HeadingStatus {
+        &self.heading
+    }
+
+    /// Whether the estimate is fit to fly on: finite, its heading known, and its attitude and
+    /// velocity uncertainty small.
     pub fn healthy(&self) -> bool {
         let p = self.est.p.current();
         let finite = all_finite(self.est.x.0.as_slice()) && all_finite(p.as_slice());
         finite
             && self.initialized()
+            && self.heading_known()
             && (s::Q0..=s::Q3).all(|i| p[(i, i)] < 0.01)
             && (s::U..=s::W).all(|i| p[(i, i)] < 4.0)
     }
@@ -414,6 +501,9 @@ impl Filter {
             last.on_ground = on_ground;
         }
         self.lifted_off |= !on_ground;
+        if !self.heading_known() {
+            self.align_heading(t_s, aids);
+        }
         // Aids measured before t_s are filed into their intervals *before* the newest interval is
         // integrated: one in the newest interval (the magnetometer's, a few ms old) is then fused
         // on the way, in time order (predict to it, fuse it, predict on to t_s, fuse the IMU),
@@ -456,28 +546,37 @@ impl Filter {
         self.guard(t_s);
     }
 
-    /// Attitude from the accelerometer (gravity) and, with a magnetic reference, the magnetometer;
-    /// at rest, on the spot.
+    /// Attitude from the accelerometer (gravity), the heading 0 until it is aligned on the site's
+    /// field ([`Self::align_heading`]); at rest, on the spot.
     fn initialize(&mut self, _t_s: f64, imu: &ImuSample, aids: &[TimedAid], on_ground: bool) {
         let f = imu.f_b_mps2;
         let roll = (-f.y).atan2(-f.z);
         let pitch = f.x.atan2((f.y * f.y + f.z * f.z).sqrt());
-        let tilt = UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
         let mag_b = aids.iter().find_map(|a| match a.aid {
             Aid::Mag(m) => Some(m),
             _ => None,
         });
-        let yaw = match (self.aiding.mag_reference, mag_b) {
-            (Some(reference), Some(m_b)) => {
-                // Heading: the horizontal field measured (tilt removed) against the reference's.
-                let m_level = tilt * m_b;
-                reference.y.atan2(reference.x) - m_level.y.atan2(m_level.x)
+        let q = UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
+        // The heading: 0 until the alignment turns it ([`Self::align_heading`]); with the field
+        // learned, 0 for good (the field measured now is north).
+        self.aiding.mag_reference = None;
+        if let (MagReference::Learn, Some(m_b)) = (self.aiding.cfg.mag_reference, mag_b) {
+            if self.heading.site_field.is_none() {
+                self.heading.site_field = Some(SiteField {
+                    field_ned_t: q * m_b,
+                    declination_sigma_rad: 0.0,
+                    inclination_sigma_rad: 0.0,
+                    date_clamped: false,
+                });
             }
-            _ => 0.0,
-        };
-        let q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
-        if self.aiding.mag_reference.is_none() {
-            self.aiding.mag_reference = mag_b.map(|m| q * m);
+        }
+        self.frame_field = FrameFieldMean::default();
+        if let Some(m_b) = mag_b {
+            // The initial mean counts as the first samples of the frame field (a configured field
+            // aligns at the first step).
+            for _ in 0..crate::heading::ALIGN_MIN_SAMPLES {
+                self.frame_field.add(&q, &m_b);
+            }
         }
         let x = &mut self.est.x;
         *x = State23::default();
@@ -489,6 +588,56 @@ impl Filter {
                 p[(i, i)] = p[(i, i)].min(0.01);
             }
         }
+    }
+
+    /// While the heading is unknown: averages this frame's magnetometer samples in the filter's
+    /// frame, looks the site's field up at the first good GPS fix (WMM), and once both are there
+    /// turns the estimate and its history onto the true heading ([`crate::heading`]).
+    fn align_heading(&mut self, t_s: f64, aids: &[TimedAid]) {
+        let q = self.est.x.quaternion();
+        for a in aids {
+            match a.aid {
+                Aid::Mag(m_b) => self.frame_field.add(&q, &m_b),
+                Aid::Gps {
+                    ecef_m,
+                    p_acc_m,
+                    fix_ok,
+                    time,
+                    ..
+                } if self.heading.site_field.is_none()
+                    && self.aiding.cfg.mag_reference == MagReference::Wmm
+                    && fix_ok
+                    && p_acc_m <= self.aiding.cfg.gps_max_p_acc_m =>
+                {
+                    let found = time
+                        .ok_or(SiteError::InvalidTime)
+                        .and_then(|when| site::wmm(ecef_to_geodetic(ecef_m), when));
+                    match found {
+                        Ok(field) => self.heading.site_field = Some(field),
+                        Err(e) => {
+                            self.heading.wmm_errors += 1;
+                            self.heading.last_wmm_error = Some(e);
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+        let Some(field) = self.heading.site_field else {
+            return;
+        };
+        let Some(delta) = self.frame_field.heading_offset(&field.field_ned_t) else {
+            return;
+        };
+        let sigma = ALIGN_SIGMA_RAD.hypot(field.declination_sigma_rad);
+        rotate_heading(&mut self.est.x, self.est.p.current_mut(), delta, sigma);
+        for k in 0..self.history.len() {
+            let node = &mut self.history[k];
+            rotate_heading(&mut node.x, &mut node.p, delta, sigma);
+        }
+        self.aiding.mag_reference = Some(field.field_ned_t);
+        self.heading.aligned_by_rad = Some(delta);
+        self.heading.aligned_at_s = Some(t_s);
     }
 
     fn push_node(&mut self, t_s: f64, controls: Controls, on_ground: bool, imu: Option<ImuSample>) {
@@ -761,12 +910,16 @@ impl EkfConfig {
             gyro_sigma_radps: 0.02,
             mag_sigma_t: 5e-7,
             baro_sigma_m: 0.5,
+            // The MS5534's 0.1 mbar steps (0.84 m) make a zero uniform within ±0.42 m (0.24 m
+            // 1σ); the weather moves the pressure by up to ~1 hPa/h (0.14 m/min): 0.3 m over a
+            // few minutes' flight.
+            baro_drift_sigma_m: 0.4,
             gps_pos_sigma_min_m: 1.5,
             gps_vel_sigma_min_mps: 0.2,
             gps_max_p_acc_m: 20.0,
             gate_probability: [0.9999; 6],
             history_s: 0.6,
-            mag_reference_ned_t: None,
+            mag_reference: MagReference::Wmm,
             // The main rotor's 25 Hz line (§4.2) that the damper suspension leaves.
             notches: vec![NotchConfig {
                 centre_hz: 25.0,
@@ -861,6 +1014,7 @@ impl Aiding {
                 let out = fuse_buffered(&mut est.x.0, &mut est.p, &nu, &c, &r, gate);
                 if matches!(out, Outcome::Fused { .. }) {
                     bound_diagonal(est.p.current_mut(), &self.p_min, &self.p_max);
+                    self.baro_fused = true;
                 }
                 [Some((Source::Baro, out)), None]
             }
@@ -870,6 +1024,7 @@ impl Aiding {
                 p_acc_m,
                 s_acc_mps,
                 fix_ok,
+                time: _,
             } => {
                 let accurate = p_acc_m <= self.cfg.gps_max_p_acc_m; // false for NaN
                 if !fix_ok || !accurate {
@@ -892,6 +1047,13 @@ impl Aiding {
                 let (y, c) = aids::gps_pos(x);
                 let r = Vector3::repeat(sp * sp);
                 let pos_out = self.fuse3(est, &(pos - y), &c, &r, Source::GpsPos);
+                if matches!(pos_out, Outcome::Fused { .. }) {
+                    // The receiver's error is correlated over tens of seconds: what the fixes
+                    // cannot average out, the horizontal share of its 3D accuracy (vertical σ
+                    // 1.5 × horizontal, typical geometry: pAcc² = (2 + 1.5²) σ_h²).
+                    self.gps_correlated_var_m2 = p_acc_m.max(self.cfg.gps_pos_sigma_min_m).powi(2)
+                        / GPS_ACCURACY_PER_HORIZONTAL_AXIS2;
+                }
                 let (y, c) = aids::gps_vel(&est.x);
                 let r = Vector3::repeat(sv * sv);
                 let vel_out = self.fuse3(est, &(vel - y), &c, &r, Source::GpsVel);

@@ -62,6 +62,11 @@ fn along_track_bias(latency_s: f64, stamp_correctly: bool) -> f64 {
                     p_acc_m: 1.0,
                     s_acc_mps: 0.1,
                     fix_ok: true,
+                    // 2026-12-18 12:00 (GPS): the magnetic model's date.
+                    time: Some(crate::site::GpsTime {
+                        week: 2449,
+                        tow_s: 475_200.0,
+                    }),
                 },
             });
         }
@@ -147,6 +152,11 @@ fn a_gps_glitch_is_gated_and_counted() {
                     p_acc_m: 2.0,
                     s_acc_mps: 0.2,
                     fix_ok: true,
+                    // 2026-12-18 12:00 (GPS): the magnetic model's date.
+                    time: Some(crate::site::GpsTime {
+                        week: 2449,
+                        tow_s: 475_200.0,
+                    }),
                 },
             });
         }
@@ -164,7 +174,7 @@ fn a_gps_glitch_is_gated_and_counted() {
 fn initial_attitude_comes_from_gravity_and_the_field() {
     let mut cfg = EkfConfig::paper_defaults(ProcessModel::Helicopter);
     let m_ned = Vector3::new(2.0e-5, 0.0, 4.0e-5);
-    cfg.mag_reference_ned_t = Some(m_ned);
+    cfg.mag_reference = MagReference::Fixed(m_ned);
     cfg.init_samples = 1;
     let mut filter = Filter::new(cfg);
     let truth = UnitQuaternion::from_euler_angles(0.05, -0.08, 0.7);
@@ -178,11 +188,18 @@ fn initial_attitude_comes_from_gravity_and_the_field() {
         aid: Aid::Mag(truth.inverse() * m_ned),
     };
     filter.step(0.0, Controls::default(), true, Some(imu), &[mag]);
+    // Tilt at once; the heading 0 and unknown until the alignment of the next step.
+    let (roll, pitch, yaw) = filter.state().quaternion().euler_angles();
+    assert!((roll - 0.05).abs() < 1e-9 && (pitch + 0.08).abs() < 1e-9 && yaw.abs() < 1e-12);
+    assert!(!filter.heading_known() && !filter.healthy());
+    filter.step(DT, Controls::default(), true, Some(imu), &[]);
     let (roll, pitch, yaw) = filter.state().quaternion().euler_angles();
     assert!(
-        (roll - 0.05).abs() < 1e-9 && (pitch + 0.08).abs() < 1e-9 && (yaw - 0.7).abs() < 1e-9,
+        (roll - 0.05).abs() < 1e-6 && (pitch + 0.08).abs() < 1e-6 && (yaw - 0.7).abs() < 1e-6,
         "{roll} {pitch} {yaw}"
     );
+    assert!(filter.heading_known());
+    assert_eq!(filter.heading_status().aligned_at_s, Some(DT));
 }
 
 #[test]
@@ -283,6 +300,11 @@ fn an_interval_full_of_aids_drops_the_late_one_as_too_old() {
             p_acc_m: 2.0,
             s_acc_mps: 0.2,
             fix_ok: true,
+            // 2026-12-18 12:00 (GPS): the magnetic model's date.
+            time: Some(crate::site::GpsTime {
+                week: 2449,
+                tow_s: 475_200.0,
+            }),
         },
     };
     filter.step(
@@ -337,7 +359,7 @@ fn the_history_keeps_its_reserved_capacity() {
 fn an_aid_in_the_newest_interval_is_fused_on_the_way_exactly_as_a_replay_would() {
     for model in [ProcessModel::Helicopter, ProcessModel::Kinematic] {
         let cfg = EkfConfig {
-            mag_reference_ned_t: Some(Vector3::new(2.1e-5, 0.2e-5, 4.3e-5)),
+            mag_reference: MagReference::Fixed(Vector3::new(2.1e-5, 0.2e-5, 4.3e-5)),
             ..EkfConfig::paper_defaults(model)
         };
         let (mut on_time, mut late) = (Filter::new(cfg.clone()), Filter::new(cfg));
@@ -403,7 +425,7 @@ fn an_interval_split_by_an_aid_is_linearised_once() {
     for model in [ProcessModel::Helicopter, ProcessModel::Kinematic] {
         let field = Vector3::new(2.1e-5, 0.2e-5, 4.3e-5);
         let cfg = EkfConfig {
-            mag_reference_ned_t: Some(field),
+            mag_reference: MagReference::Fixed(field),
             ..EkfConfig::paper_defaults(model)
         };
         let init_samples = cfg.init_samples;
@@ -425,19 +447,28 @@ fn an_interval_split_by_an_aid_is_linearised_once() {
             t_s: k as f64 * DT - 0.004,
             aid: Aid::Mag(field),
         };
+        // The heading aligns on the field first (no sample fused before).
+        let k0 = init_samples + crate::heading::ALIGN_MIN_SAMPLES as usize + 1;
+        for k in init_samples..k0 {
+            step(&mut filter, k, &[mag(k)]);
+        }
+        assert!(filter.heading_known());
         // Every interval split by a magnetometer sample 4 ms before its end: two sub-steps, one A.
-        let before = filter.linearisations();
-        for k in init_samples..init_samples + 100 {
+        let (before, fused) = (
+            filter.linearisations(),
+            filter.stats()[Source::Mag.index()].fused,
+        );
+        for k in k0..k0 + 100 {
             step(&mut filter, k, &[mag(k)]);
         }
         assert_eq!(filter.linearisations() - before, 100, "{model:?}");
         assert!(
-            filter.stats()[Source::Mag.index()].fused >= 99,
+            filter.stats()[Source::Mag.index()].fused - fused >= 99,
             "{:?}",
             filter.stats()
         );
         // A sample 3 intervals old rewinds: the 3 replayed intervals and the new one, once each.
-        let k = init_samples + 100;
+        let k = k0 + 100;
         let before = filter.linearisations();
         step(&mut filter, k, &[mag(k - 3)]);
         assert_eq!(filter.linearisations() - before, 4, "{model:?}");
@@ -479,5 +510,115 @@ fn on_the_gear_the_barometer_zero_is_the_mean_of_its_readings() {
     assert!(
         (first_reading.abs() - 0.42).abs() < 0.1,
         "height {first_reading}"
+    );
+}
+
+/// Powered up on the skids at any heading, at sites from 60° S to 60° N: the filter holds the
+/// heading unknown (and itself unhealthy) until the first GPS fix, looks the field up in the World
+/// Magnetic Model there, turns its estimate onto the true heading, and fuses the magnetometer from
+/// then on. Neither the power-up heading nor the site's declination shows in the estimate.
+#[test]
+fn the_heading_comes_from_the_wmm_at_the_first_fix_at_any_power_up_heading() {
+    let g = Parameters::paper_airframe().g;
+    let when = crate::site::GpsTime {
+        week: 2449,
+        tow_s: 475_200.0,
+    };
+    for k in 0..24 {
+        let heading = f64::from(k) * 15f64.to_radians() + 0.1;
+        let lat = -60.0 + 5.0 * f64::from(k);
+        let site = Geodetic {
+            lat_rad: lat.to_radians(),
+            lon_rad: (f64::from(k) * 47.0 - 170.0).to_radians(),
+            h_m: 300.0,
+        };
+        let field = crate::site::wmm(site, when)
+            .expect("inside the model")
+            .field_ned_t;
+        let truth = UnitQuaternion::from_euler_angles(0.02, -0.03, heading);
+        let imu = ImuSample {
+            f_b_mps2: truth.inverse() * Vector3::new(0.0, 0.0, -g),
+            omega_b_radps: Vector3::zeros(),
+        };
+        let mag = |t_s: f64| TimedAid {
+            t_s,
+            aid: Aid::Mag(truth.inverse() * field),
+        };
+        let fix = |t_s: f64| TimedAid {
+            t_s,
+            aid: Aid::Gps {
+                ecef_m: geodetic_to_ecef(site),
+                ecef_vel_mps: Vector3::zeros(),
+                p_acc_m: 2.0,
+                s_acc_mps: 0.2,
+                fix_ok: true,
+                time: Some(when),
+            },
+        };
+        let mut filter = Filter::new(EkfConfig::paper_defaults(ProcessModel::Helicopter));
+        // 3 s on the skids without a fix: initialised, level, heading unknown.
+        let mut t = 0.0;
+        for _ in 0..(3.0 / DT) as usize {
+            filter.step(t, Controls::default(), true, Some(imu), &[mag(t - 0.002)]);
+            t += DT;
+        }
+        assert!(filter.initialized() && !filter.heading_known() && !filter.healthy());
+        assert_eq!(filter.stats()[Source::Mag.index()].fused, 0);
+        // Then fixes at 4 Hz, 0.2 s late.
+        for n in 0..(5.0 / DT) as usize {
+            let aids = [mag(t - 0.002), fix(t - 0.2)];
+            let aids = if n % 19 == 0 { &aids[..] } else { &aids[..1] };
+            filter.step(t, Controls::default(), true, Some(imu), aids);
+            t += DT;
+        }
+        assert!(filter.heading_known() && filter.healthy(), "{k}");
+        let status = filter.heading_status();
+        assert!(status.site_field.is_some_and(|f| !f.date_clamped));
+        let (_, _, yaw) = filter.state().quaternion().euler_angles();
+        let err = crate::heading::wrap(yaw - heading).to_degrees();
+        assert!(
+            err.abs() < 0.2,
+            "{k}: heading {heading} estimated {yaw}: {err}°"
+        );
+        assert!(filter.stats()[Source::Mag.index()].fused > 300, "{k}");
+    }
+}
+
+/// A fix without a date (week or time of week not set) cannot date the field: the filter waits for
+/// one that can, and counts the refusal.
+#[test]
+fn a_fix_without_a_date_leaves_the_heading_unknown() {
+    let g = Parameters::paper_airframe().g;
+    let mut filter = Filter::new(EkfConfig::paper_defaults(ProcessModel::Kinematic));
+    let imu = ImuSample {
+        f_b_mps2: Vector3::new(0.0, 0.0, -g),
+        omega_b_radps: Vector3::zeros(),
+    };
+    let mag = Aid::Mag(Vector3::new(2e-5, 0.0, 4e-5));
+    for k in 0..300 {
+        let t = k as f64 * DT;
+        let mut aids = vec![TimedAid { t_s: t, aid: mag }];
+        if k % 19 == 0 {
+            aids.push(TimedAid {
+                t_s: t,
+                aid: Aid::Gps {
+                    ecef_m: origin_ecef(),
+                    ecef_vel_mps: Vector3::zeros(),
+                    p_acc_m: 2.0,
+                    s_acc_mps: 0.2,
+                    fix_ok: true,
+                    time: None,
+                },
+            });
+        }
+        filter.step(t, Controls::default(), true, Some(imu), &aids);
+    }
+    assert!(!filter.heading_known() && !filter.healthy());
+    let status = filter.heading_status();
+    // 16 fixes, of which the 2 during the initialisation (38 samples) were not looked at.
+    assert_eq!(status.wmm_errors, 14, "{status:?}");
+    assert_eq!(
+        status.last_wmm_error,
+        Some(crate::site::SiteError::InvalidTime)
     );
 }

@@ -4,8 +4,10 @@
 pub mod aids;
 pub mod filter;
 pub mod geodesy;
+pub mod heading;
 pub mod notch;
 pub mod process;
 mod ring;
 pub mod site;
+pub mod uncertainty;
 pub mod update;

@@ -192,7 +192,11 @@ impl Px4Peer {
             p.set_gps_delay_ms(0.0);
             p.set_mag_delay_ms(0.0);
             p.set_baro_delay_ms(0.0);
-            p.set_mag_decl_type(MagDeclinationControl::empty());
+            // EKF2 reads EKF2_MAG_DECL only with SAVE_GEO_DECL set (`Ekf::getMagDeclination`);
+            // with no bit at all it uses a declination of 0, which this peer did, unseen, while
+            // every simulated flight had none. The value is the caller's (the WMM2025 at the site:
+            // what EKF2's own lookup gives, without its 10° grid).
+            p.set_mag_decl_type(MagDeclinationControl::SAVE_GEO_DECL);
             p.set_mag_declination_deg(cfg.mag_declination_deg as f32);
             p.set_mag_check_mask(MagCheckControl::empty());
             let checks = GnssCheckControl::all() - GnssCheckControl::NSATS - GnssCheckControl::PDOP;
@@ -272,6 +276,7 @@ impl Px4Peer {
                     p_acc_m,
                     s_acc_mps,
                     fix_ok,
+                    time: _,
                 } => {
                     let g = ecef_to_geodetic(ecef_m);
                     let v = ecef_to_ned_rotation(g.lat_rad, g.lon_rad) * ecef_vel_mps;

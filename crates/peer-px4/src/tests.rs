@@ -44,6 +44,11 @@ fn frames(seconds: f64, yaw_deg: f64, vel_ned: Vector3<f64>) -> Vec<FrameInput> 
                         p_acc_m: 1.0,
                         s_acc_mps: 0.2,
                         fix_ok: true,
+                        // 2026-12-18 12:00 (GPS): the magnetic model's date.
+                        time: Some(heli_ekf::site::GpsTime {
+                            week: 2449,
+                            tow_s: 475_200.0,
+                        }),
                     },
                 );
             }

@@ -17,6 +17,7 @@
 
 #![deny(missing_docs)]
 
+mod coverage;
 mod data;
 mod plot;
 mod table;
@@ -26,6 +27,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+pub use coverage::{attitude_error_ned_deg, coverage, Coverage};
 pub use data::{BARO_CSV, ESTIMATE_CSV, GPS_CSV, TRUTH_CSV};
 pub use plot::{plots, MAX_POINTS_PER_SERIES, PLOT_FILES};
 

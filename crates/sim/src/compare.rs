@@ -206,6 +206,7 @@ pub fn compare(
                 progress_every_s: f64::INFINITY,
                 config: None,
                 peer_px4: opts.peer_px4 && model == ProcessModel::Helicopter,
+                world: None,
             };
             let result =
                 fly(&flight, |_| {}).map_err(|e| CompareError::Flight(s, m, e.to_string()))?;

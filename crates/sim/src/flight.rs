@@ -46,6 +46,9 @@ pub struct FlightOptions {
     pub config: Option<PathBuf>,
     /// Also run PX4's EKF2 on the same measurements (`peer_px4.csv`; needs the `px4` feature).
     pub peer_px4: bool,
+    /// The flight's world (site, date, field, heading on the skids); `None`: the seed's
+    /// ([`crate::world::World::draw`]).
+    pub world: Option<crate::world::World>,
 }
 
 /// Timing statistics of a flight.
@@ -77,6 +80,10 @@ pub struct FlightResult {
     pub filter_stats: Vec<(&'static str, u64, u64, u64, u64)>,
     /// What the daemon's measurement layer refused to pass on (IMU missing, barometer refused).
     pub measure_stats: nav_daemon::measure::MeasureStats,
+    /// The flight's world (site, date, field, heading on the skids).
+    pub world: crate::world::World,
+    /// How the filter found its heading.
+    pub heading: heli_ekf::filter::HeadingStatus,
 }
 
 /// Why a flight failed.
@@ -173,7 +180,10 @@ pub fn fly(
     opts: &FlightOptions,
     mut progress: impl FnMut(f64),
 ) -> Result<FlightResult, FlightError> {
-    let setup = opts.scenario.setup(opts.seed);
+    let world = opts
+        .world
+        .unwrap_or_else(|| crate::world::World::draw(opts.seed));
+    let setup = opts.scenario.setup_in(opts.seed, world);
     let settings = nav_daemon::settings::load(opts.config.as_deref(), Some(opts.model))
         .map_err(|e| FlightError::Setup(e.to_string()))?;
     // The daemon hovers at its configured point; a piloted scenario has none.
@@ -184,14 +194,13 @@ pub fn fly(
         .map_err(|e| FlightError::Setup(format!("controller: {e}")))?;
     let mut out = Outputs::create(&opts.out_dir)?;
     let mut peer = match opts.peer_px4 {
-        true => {
-            let [n, e, _] = setup.sensors.mag.earth_field_ned_ut;
-            Some(PeerColumn::new(
-                &settings.ekf,
-                e.atan2(n).to_degrees(),
-                &opts.out_dir,
-            )?)
-        }
+        // EKF2 takes the declination the World Magnetic Model gives at the site, as a PX4 user's
+        // (its own lookup, or EKF2_MAG_DECL) would; the true field differs by the site's anomaly.
+        true => Some(PeerColumn::new(
+            &settings.ekf,
+            setup.world.wmm_declination_deg,
+            &opts.out_dir,
+        )?),
         false => None,
     };
     let mut nav = NavLoop::new(settings.ekf, settings.measure, autopilot);
@@ -473,6 +482,8 @@ pub fn fly(
         timing,
         hover_point,
         files,
+        world: setup.world,
+        heading: *nav.filter().heading_status(),
     })
 }
 

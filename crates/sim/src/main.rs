@@ -51,6 +51,13 @@ enum Command {
         /// the table and `peer_px4` in report.json (needs a build with `--features px4`).
         #[arg(long)]
         peer_px4: bool,
+        /// Fly in the paper's world (Paris, facing north, the magnetic model's field exactly)
+        /// instead of the one the seed draws (site, date, field anomaly, heading on the skids).
+        #[arg(long)]
+        paper_world: bool,
+        /// The heading on the skids, degrees from true north (default: the world's).
+        #[arg(long)]
+        heading_deg: Option<f64>,
     },
     /// Fly every scenario with both process models (and PX4 EKF2 beside them with --peer-px4) and
     /// write one markdown table per scenario to OUT/compare.md (the tables of docs/simulation.md).
@@ -111,7 +118,20 @@ fn main() -> ExitCode {
             out,
             config,
             peer_px4,
+            paper_world,
+            heading_deg,
         } => {
+            let mut world = match paper_world {
+                true => heli_sim::World::paper(),
+                false => heli_sim::World::draw(seed),
+            };
+            if let Some(h) = heading_deg {
+                if !h.is_finite() {
+                    eprintln!("heli-sim: --heading-deg must be a number of degrees, not {h}");
+                    return ExitCode::FAILURE;
+                }
+                world.heading_rad = h.to_radians();
+            }
             let Some(scenario) = Scenario::from_name(&scenario) else {
                 let names: Vec<&str> = Scenario::ALL.iter().map(|s| s.name()).collect();
                 eprintln!(
@@ -131,6 +151,7 @@ fn main() -> ExitCode {
                 progress_every_s: (duration_s / 200.0).max(0.5),
                 config,
                 peer_px4,
+                world: Some(world),
             };
             let result: Result<FlightResult, _> = fly(&opts, |t| progress_bar(t, duration_s));
             eprintln!();

@@ -47,6 +47,29 @@ pub fn finish(
         }),
     );
     extra.insert("baud".into(), json!(opts.baud));
+    let w = &result.world;
+    extra.insert(
+        "world".into(),
+        json!({
+            "site_lat_deg": number(w.site[0]), "site_lon_deg": number(w.site[1]), "site_h_m": number(w.site[2]),
+            "gps_week": w.start.week, "gps_tow_s": number(w.start.tow_s),
+            "heading_on_skids_deg": number(w.heading_rad.to_degrees()),
+            "true_field_ned_ut": w.field_ned_ut.map(number),
+            "wmm_declination_deg": number(w.wmm_declination_deg),
+        }),
+    );
+    let h = &result.heading;
+    extra.insert(
+        "heading_alignment".into(),
+        json!({
+            "aligned_at_s": h.aligned_at_s.map_or(Value::Null, number),
+            "turned_by_deg": h.aligned_by_rad.map_or(Value::Null, |d| number(d.to_degrees())),
+            "reference_field_ned_ut": h.site_field.map_or(Value::Null, |f| json!((f.field_ned_t * 1e6).map(number).as_slice())),
+            "reference_declination_sigma_deg": h.site_field.map_or(Value::Null, |f| number(f.declination_sigma_rad.to_degrees())),
+            "wmm_date_clamped": h.site_field.is_some_and(|f| f.date_clamped),
+            "wmm_errors": h.wmm_errors,
+        }),
+    );
     extra.insert(
         "frames".into(),
         json!({ "sent": result.frames_sent, "decoded": result.frames_decoded, "crc_errors": result.crc_errors }),
@@ -90,9 +113,19 @@ pub fn finish(
             json!({ "estimator": "PX4 EKF2 (ekf2 crate, PX4 v1.16 sources)", "estimation_error": e }),
         );
     }
+    let coverage = heli_report::coverage(dir, &heli_report::MetricsOptions::default())?;
+    if let Some(c) = &coverage {
+        extra.insert("coverage_2sigma".into(), json!(c));
+    }
     heli_report::write_report_json(&dir.join("report.json"), &metrics, extra)?;
     let plots = heli_report::plots(dir, result.hover_point)?;
     let mut table = heli_report::summary_table_with_peer(&metrics, peer.as_ref());
+    if let Some(c) = &coverage {
+        table.push_str("\ninside the filter's 2σ (95.4 % if honest):");
+        for (name, f) in c.groups() {
+            table.push_str(&format!(" {name} {:.1} %", 100.0 * f));
+        }
+    }
     for (name, fused, gated, invalid, too_old) in &result.filter_stats {
         table.push_str(&format!(
             "\nfilter {name:8}: {fused} fused, {gated} gated, {invalid} invalid, {too_old} too old"

@@ -33,6 +33,7 @@ use crate::sensors::{
     BaroFailure, BaroFailureMode, GpsThinning, GyroFailure, GyroFailureMode, SensorsConfig, Window,
 };
 use crate::truth::{Initial, Truth, TruthConfig};
+use crate::world::World;
 
 /// A flight scenario.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -61,6 +62,8 @@ pub struct Setup {
     pub pilot: Option<Box<dyn Pilot>>,
     /// Where the daemon hovers, NED (for the hover metrics), if it flies.
     pub hover_point: Option<[f64; 3]>,
+    /// Where, when and facing which way the flight starts.
+    pub world: World,
 }
 
 /// Mode-switch pulse that lets the daemon fly (the MCU's threshold is 1500 µs).
@@ -107,23 +110,36 @@ impl Scenario {
         }
     }
 
-    /// The truth, sensors and pilot of this scenario.
+    /// The truth, sensors and pilot of this scenario, in the world of the seed ([`World::draw`]).
     pub fn setup(self, seed: u64) -> Setup {
+        self.setup_in(seed, World::draw(seed))
+    }
+
+    /// The truth, sensors and pilot of this scenario in `world`.
+    pub fn setup_in(self, seed: u64, world: World) -> Setup {
         let truth = TruthConfig {
             seed,
             initial: Initial::OnGround {
                 north_east_m: [0.0, 0.0],
-                yaw_rad: 0.0,
+                yaw_rad: world.heading_rad,
             },
             ..TruthConfig::default()
         };
         let mut sensors = SensorsConfig::default();
+        sensors.gps.origin = world.site;
+        sensors.gps.week = world.start.week as i16;
+        sensors.gps.tow_start_s = world.start.tow_s;
+        sensors.imu.earth_field_ned_ut = world.field_ned_ut;
+        sensors.mag.earth_field_ned_ut = world.field_ned_ut;
+        sensors.baro.ground_elevation_m = world.site[2];
         let hover = [0.0, 0.0, -3.0];
         let pilot_flies = |sensors: SensorsConfig, path: Path| Setup {
             truth,
             sensors,
-            pilot: SkilledPilot::new(path).map(|p| Box::new(p) as Box<dyn Pilot>),
+            pilot: SkilledPilot::new(path, world.heading_rad)
+                .map(|p| Box::new(p) as Box<dyn Pilot>),
             hover_point: None,
+            world,
         };
         match self {
             Scenario::Hover => Setup {
@@ -134,6 +150,7 @@ impl Scenario {
                     engage_s: ENGAGE_S,
                 })),
                 hover_point: Some(hover),
+                world,
             },
             Scenario::GpsDegraded => {
                 sensors.gps.thinning = Some(GpsThinning {
@@ -284,16 +301,20 @@ fn takeoff_landing_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
 }
 
 /// A pilot model: LQR on the true state tracking a moving target (see the module documentation).
+/// The paths are flown along the helicopter's heading on the skids (forward is where its nose
+/// points), and the pilot holds that heading.
 pub struct SkilledPilot {
     controller: HoverController,
     hover: Vector3<f64>,
     path: Path,
+    /// The path's frame (north = the heading on the skids) to NED.
+    heading: nalgebra::Rotation3<f64>,
     last_t_s: Option<f64>,
     last: [u16; 6],
 }
 
 impl SkilledPilot {
-    fn new(path: Path) -> Option<Self> {
+    fn new(path: Path, heading_rad: f64) -> Option<Self> {
         let hover = Vector3::new(0.0, 0.0, -3.0);
         // A pilot has no sanity gate: the envelope is wide open.
         let limits = Limits {
@@ -309,7 +330,7 @@ impl SkilledPilot {
             limits,
             HoverPoint {
                 position_ned: hover,
-                yaw_rad: 0.0,
+                yaw_rad: heading_rad,
             },
         )
         .ok()?;
@@ -317,6 +338,7 @@ impl SkilledPilot {
             controller,
             hover,
             path,
+            heading: nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), heading_rad),
             last_t_s: None,
             last: trim_widths(MODE_MANUAL_US),
         })
@@ -328,6 +350,7 @@ impl Pilot for SkilledPilot {
         let dt = self.last_t_s.map_or(0.02, |last| (t_s - last).max(1e-3));
         self.last_t_s = Some(t_s);
         let (target, target_vel, idle) = (self.path)(t_s);
+        let (target, target_vel) = (self.heading * target, self.heading * target_vel);
         // The controller holds its hover point: show it the state relative to the moving target.
         let mut x: State23 = *truth.state();
         let rel = truth.position_ned() - target + self.hover;

@@ -23,6 +23,7 @@ fn hover(dir: &Path, seed: u64) -> (heli_sim::flight::FlightResult, FlightOption
         progress_every_s: 10.0,
         config: None,
         peer_px4: false,
+        world: None,
     };
     let result = fly(&opts, |_| {}).expect("the flight runs");
     (result, opts)

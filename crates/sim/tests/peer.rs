@@ -16,6 +16,7 @@ fn options(name: &str) -> FlightOptions {
         progress_every_s: 10.0,
         config: None,
         peer_px4: true,
+        world: None,
     }
 }
 

@@ -60,6 +60,11 @@ pub fn frame(k: u64, with_slow_aids: bool) -> FrameInput {
                 p_acc_m: 2.5,
                 s_acc_mps: 0.2,
                 fix_ok: true,
+                // 2026-12-18 12:00 (GPS): the magnetic model's date.
+                time: Some(heli_ekf::site::GpsTime {
+                    week: 2449,
+                    tow_s: 475_200.0,
+                }),
             },
         );
     }

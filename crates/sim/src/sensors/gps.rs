@@ -73,9 +73,10 @@ pub struct GpsConfig {
     pub num_sv: u8,
     /// PDOP. Default 1.9.
     pub pdop: f64,
-    /// GPS week. Default 1478 (May 2008).
+    /// GPS week at the start of the simulation. Default 2449 (the week of 2026-12-18; the
+    /// scenarios draw it, [`crate::world::World`]).
     pub week: i16,
-    /// Time of week at the start of the simulation \[s\]. Default 388800 (Thursday 12:00).
+    /// Time of week at the start of the simulation \[s\]. Default 475200 (Friday 12:00).
     pub tow_start_s: f64,
     /// Outages.
     pub outages: Vec<GpsOutage>,
@@ -98,8 +99,8 @@ impl Default for GpsConfig {
             velocity_tau_s: 5.0,
             num_sv: 8,
             pdop: 1.9,
-            week: 1478,
-            tow_start_s: 388_800.0,
+            week: 2449,
+            tow_start_s: 475_200.0,
             outages: Vec::new(),
             thinning: None,
         }
@@ -256,6 +257,12 @@ impl GpsModel {
         (since - k * th.period_s).abs() >= 0.5 * self.config.period_s
     }
 
+    /// The week of epoch `t_e` (the start's, plus the weeks the flight has crossed).
+    fn week(&self, t_e: f64) -> i16 {
+        let weeks = ((self.config.tow_start_s + t_e) / 604_800.0).floor();
+        self.config.week.saturating_add(weeks as i16)
+    }
+
     fn itow_ms(&self, t_e: f64) -> u32 {
         ((self.config.tow_start_s + t_e) * 1000.0)
             .round()
@@ -273,7 +280,7 @@ impl GpsModel {
         NavSol {
             itow_ms: self.itow_ms(t_e),
             ftow_ns: 0,
-            week: c.week,
+            week: self.week(t_e),
             gps_fix: GpsFix::Fix3D,
             flags: flags::GPS_FIX_OK | flags::WKN_SET | flags::TOW_SET,
             ecef_cm: [e.x, e.y, e.z].map(|x| x.round() as i32),
@@ -291,7 +298,7 @@ impl GpsModel {
         NavSol {
             itow_ms: self.itow_ms(t_e),
             ftow_ns: 0,
-            week: self.config.week,
+            week: self.week(t_e),
             gps_fix: GpsFix::NoFix,
             flags: flags::WKN_SET | flags::TOW_SET,
             ecef_cm: [0; 3],
