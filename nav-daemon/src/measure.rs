@@ -21,7 +21,7 @@ use nalgebra::Vector3;
 
 use crate::timebase::TimeBase;
 
-pub use heli_config::SensorDelays;
+pub use heli_config::{MagCalibration, SensorDelays};
 
 /// Settings of the measurement layer.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -36,6 +36,8 @@ pub struct MeasureConfig {
     pub baro_reference_pa: f64,
     /// Landing-switch bits that mean "on the ground" when any is closed.
     pub ground_switch_mask: u8,
+    /// The magnetometer's calibration, applied to every sample.
+    pub mag_calibration: MagCalibration,
 }
 
 impl Default for MeasureConfig {
@@ -46,6 +48,7 @@ impl Default for MeasureConfig {
             delays: SensorDelays::default(),
             baro_reference_pa: 101_325.0,
             ground_switch_mask: 0x0F,
+            mag_calibration: MagCalibration::default(),
         }
     }
 }
@@ -261,7 +264,8 @@ impl Measure {
         let mut aids = FrameAids::new();
         let new = |fresh: u8, valid: u8| frame.fresh.contains(fresh | valid);
         if new(Fresh::MAG_FRESH, Fresh::MAG_VALID) {
-            let m = Vector3::from(frame.mag.counts.map(counts_to_tesla));
+            let raw = Vector3::from(frame.mag.counts.map(counts_to_tesla));
+            let m = self.cfg.mag_calibration.apply(raw);
             push(
                 &mut aids,
                 TimedAid {

@@ -62,6 +62,11 @@ pub fn load(config: Option<&Path>, model: Option<ProcessModel>) -> Result<Settin
 /// for every value (`config/paper-heli.toml`).
 const SHIPPED: &str = include_str!("../../config/paper-heli.toml");
 
+/// The text of the shipped airframe file.
+pub fn shipped_text() -> &'static str {
+    SHIPPED
+}
+
 /// The settings of the shipped airframe file.
 pub fn shipped() -> Settings {
     // The shipped file is checked by heli-config's tests; failing here would be a build defect.
@@ -90,6 +95,7 @@ fn from_config(cfg: heli_config::DaemonConfig) -> Settings {
         tick_period: cfg.tick_period,
         delays: cfg.delays,
         baro_reference_pa,
+        mag_calibration: cfg.mag_calibration,
         ..MeasureConfig::default()
     };
     let c = cfg.control;

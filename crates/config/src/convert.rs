@@ -15,8 +15,8 @@ use crate::check::{show, Ctx, Num, Rule};
 use crate::raw::{self, Leaf, RawFile};
 use crate::{
     BaroConfig, BaroReference, ConfigError, ControlConfig, DaemonConfig, LinkConfig,
-    LqrInputWeights, PwmLimits, SensorDelays, SerialConfig, KNOWN_BAUDS, MCU_COMMAND_TIMEOUT_MS,
-    SERVO_CHANNELS, SERVO_CHANNEL_NAMES,
+    LqrInputWeights, MagCalibration, PwmLimits, SensorDelays, SerialConfig, KNOWN_BAUDS,
+    MCU_COMMAND_TIMEOUT_MS, SERVO_CHANNELS, SERVO_CHANNEL_NAMES,
 };
 
 type R<T> = Result<T, ConfigError>;
@@ -55,7 +55,9 @@ pub(crate) fn convert(raw: &RawFile, path: &Path) -> R<DaemonConfig> {
     let link = link(cx, raw.link.as_ref())?;
     let control = control(cx, raw.control.as_ref(), &link, &ekf.params)?;
     let baro = baro(cx, raw.baro.as_ref())?;
+    let mag_calibration = magnetometer(cx, raw.magnetometer.as_ref())?;
     Ok(DaemonConfig {
+        mag_calibration,
         ekf,
         delays,
         gains,
@@ -66,6 +68,42 @@ pub(crate) fn convert(raw: &RawFile, path: &Path) -> R<DaemonConfig> {
         baro,
         source_path: path.to_owned(),
     })
+}
+
+/// `[magnetometer]`: hard-iron offset (body axes, the field the airframe adds, µT) and soft-iron
+/// matrix (calibrated = S · (raw − b)); the identity and 0 by default.
+fn magnetometer(cx: Ctx<'_>, m: Option<&raw::RawMagnetometer>) -> R<MagCalibration> {
+    let mut out = MagCalibration::default();
+    let Some(m) = m else { return Ok(out) };
+    if let Some(v) = &m.hard_iron_ut {
+        let key = "magnetometer.hard_iron_ut";
+        let ut: [f64; 3] = cx.array(key, v, "numbers of µT (x, y, z body axes)", |k, x| {
+            cx.number(k, x, num(Rule::Range(-200.0, 200.0), "µT"))
+        })?;
+        out.hard_iron_t = nalgebra::Vector3::from(ut) * 1e-6;
+    }
+    if let Some(v) = &m.soft_iron {
+        let key = "magnetometer.soft_iron";
+        let expected =
+            "a 3×3 matrix ([[s11, s12, s13], [s21, s22, s23], [s31, s32, s33]]) with a diagonal of 0.5 to 2 and off-diagonals within ±0.5";
+        let rows: [[f64; 3]; 3] = cx.array(key, v, "rows of 3 numbers", |k, row| {
+            cx.array(k, row, "numbers", |k, x| {
+                cx.number(k, x, num(Rule::Finite, ""))
+            })
+        })?;
+        let s = Matrix3::from_fn(|i, j| rows[i][j]);
+        let ok = (0..3).all(|i| {
+            (0..3).all(|j| match i == j {
+                true => (0.5..=2.0).contains(&s[(i, j)]),
+                false => s[(i, j)].abs() <= 0.5,
+            })
+        }) && s.determinant().abs() > 0.1;
+        if !ok {
+            return Err(cx.invalid(key, expected, show(v)));
+        }
+        out.soft_iron = s;
+    }
+    Ok(out)
 }
 
 /// `[airframe]`: required, every key required.

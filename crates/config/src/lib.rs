@@ -65,8 +65,37 @@ pub struct DaemonConfig {
     pub control: ControlConfig,
     /// The barometer's reference pressure (`[baro]`).
     pub baro: BaroConfig,
+    /// The magnetometer's calibration (`[magnetometer]`).
+    pub mag_calibration: MagCalibration,
     /// The file this came from.
     pub source_path: PathBuf,
+}
+
+/// The magnetometer's calibration as mounted: calibrated = `soft_iron` · (raw − `hard_iron_t`).
+/// What a calibration flight (rotations on every axis, an ellipsoid fit) gives; the hard iron is the
+/// field the airframe itself adds (steel, currents), the soft iron its distortion of the earth's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MagCalibration {
+    /// Offset in body axes, T.
+    pub hard_iron_t: nalgebra::Vector3<f64>,
+    /// Scale and cross-coupling.
+    pub soft_iron: nalgebra::Matrix3<f64>,
+}
+
+impl Default for MagCalibration {
+    fn default() -> Self {
+        Self {
+            hard_iron_t: nalgebra::Vector3::zeros(),
+            soft_iron: nalgebra::Matrix3::identity(),
+        }
+    }
+}
+
+impl MagCalibration {
+    /// The calibrated field of a raw sample (T).
+    pub fn apply(&self, raw_t: nalgebra::Vector3<f64>) -> nalgebra::Vector3<f64> {
+        self.soft_iron * (raw_t - self.hard_iron_t)
+    }
 }
 
 /// Pure delay of each sensor, s: how long before its time stamp the sensor measured (paper §3.1.2:

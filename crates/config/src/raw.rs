@@ -23,6 +23,15 @@ pub(crate) struct RawFile {
     pub link: Option<RawLink>,
     pub control: Option<RawControl>,
     pub baro: Option<RawBaro>,
+    pub magnetometer: Option<RawMagnetometer>,
+}
+
+/// `[magnetometer]`: the calibration of the HMR2300 as mounted.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawMagnetometer {
+    pub hard_iron_ut: Leaf,
+    pub soft_iron: Leaf,
 }
 
 /// `[airframe]`: every `heli_model::Parameters` field.

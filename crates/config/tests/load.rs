@@ -680,3 +680,42 @@ fn the_magnetic_reference_is_the_wmm_unless_configured_or_learned_by_choice() {
     let cfg = heli_config::load(Path::new(shipped)).expect("the shipped file loads");
     assert_eq!(cfg.ekf.mag_reference, MagReference::Wmm);
 }
+
+#[test]
+fn the_magnetometer_calibration_is_read_and_checked() {
+    let text = format!(
+        "{}\n[magnetometer]\nhard_iron_ut = [0.4, -0.25, 0.6]\nsoft_iron = [[1.02, 0.01, 0.0], [0.01, 0.98, 0.0], [0.0, 0.0, 1.0]]\n",
+        airframe_only()
+    );
+    let cal = load_ok("mag-cal", &text).mag_calibration;
+    assert!((cal.hard_iron_t - nalgebra::Vector3::new(0.4e-6, -0.25e-6, 0.6e-6)).norm() < 1e-15);
+    assert_eq!(cal.soft_iron[(0, 0)], 1.02);
+    // calibrated = S (raw − b): the offset alone comes back as 0.
+    assert!(cal.apply(cal.hard_iron_t).norm() < 1e-18);
+    assert_eq!(
+        load_ok("defaults", &airframe_only()).mag_calibration,
+        heli_config::MagCalibration::default()
+    );
+    for (body, key) in [
+        ("hard_iron_ut = [0.4, 0.0]", "magnetometer.hard_iron_ut"),
+        (
+            "hard_iron_ut = [400.0, 0.0, 0.0]",
+            "magnetometer.hard_iron_ut",
+        ),
+        (
+            "soft_iron = [[3.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]",
+            "magnetometer.soft_iron",
+        ),
+        (
+            "soft_iron = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]",
+            "magnetometer.soft_iron",
+        ),
+        ("hardiron_ut = [0.0, 0.0, 0.0]", "hardiron_ut"),
+    ] {
+        let text = format!("{}\n[magnetometer]\n{body}\n", airframe_only());
+        let (e, path) = load_err("mag-bad", &text);
+        let msg = e.to_string();
+        assert!(msg.contains(key), "{body}: {msg}");
+        assert!(msg.contains(&path.display().to_string()), "{body}: {msg}");
+    }
+}

@@ -431,14 +431,18 @@ impl Filter {
         &self.heading
     }
 
-    /// Whether the estimate is fit to fly on: finite, its heading known, and its attitude and
-    /// velocity uncertainty small.
+    /// Whether the estimate is fit to fly on: finite, its heading known, its attitude and velocity
+    /// uncertainty small, and — for the kinematic model, whose attitude is the gyros' integral — the
+    /// gyros alive (a stuck or dead gyro integrates a constant rate: the attitude is then fiction,
+    /// whatever its covariance says; the helicopter model carries the rates instead, §5.3.1).
     pub fn healthy(&self) -> bool {
         let p = self.est.p.current();
         let finite = all_finite(self.est.x.0.as_slice()) && all_finite(p.as_slice());
+        let gyro_needed = self.aiding.cfg.process_model == ProcessModel::Kinematic;
         finite
             && self.initialized()
             && self.heading_known()
+            && !(gyro_needed && self.gyro_stuck())
             && (s::Q0..=s::Q3).all(|i| p[(i, i)] < 0.01)
             && (s::U..=s::W).all(|i| p[(i, i)] < 4.0)
     }

@@ -260,6 +260,53 @@ fn a_stuck_gyro_is_detected_and_no_longer_fused() {
     );
 }
 
+/// A dead gyro (three channels reading exactly 0) makes the kinematic filter, whose attitude is the
+/// gyros' integral, unhealthy within 0.2 s; the helicopter model, which carries the rates, stays
+/// healthy. Both healthy before (a field configured: the heading is aligned at once).
+#[test]
+fn a_dead_gyro_makes_the_kinematic_filter_unhealthy_and_not_the_model_aided_one() {
+    let field = Vector3::new(2.1e-5, 0.2e-5, 4.3e-5);
+    for (model, healthy_after) in [
+        (ProcessModel::Kinematic, false),
+        (ProcessModel::Helicopter, true),
+    ] {
+        let mut filter = Filter::new(EkfConfig {
+            mag_reference: MagReference::Fixed(field),
+            ..EkfConfig::paper_defaults(model)
+        });
+        let g = Parameters::paper_airframe().g;
+        let mut noise = Gauss(5);
+        let mut healthy = Vec::new();
+        for k in 0..300 {
+            let w = if k < 150 {
+                Vector3::new(noise.normal(), noise.normal(), noise.normal()) * 0.006
+            } else {
+                Vector3::zeros()
+            };
+            let imu = ImuSample {
+                f_b_mps2: Vector3::new(0.0, 0.0, -g),
+                omega_b_radps: w,
+            };
+            let mag = TimedAid {
+                t_s: k as f64 * DT,
+                aid: Aid::Mag(field),
+            };
+            filter.step(k as f64 * DT, Controls::default(), true, Some(imu), &[mag]);
+            healthy.push(filter.healthy());
+        }
+        assert!(healthy[100..150].iter().all(|h| *h), "{model:?} before");
+        let declared = 150 + GYRO_STUCK_SAMPLES as usize;
+        assert!(
+            healthy[declared..].iter().all(|h| *h == healthy_after),
+            "{model:?} after"
+        );
+        assert!(
+            healthy[150..declared - 1].iter().all(|h| *h),
+            "{model:?} not before 15 repeats"
+        );
+    }
+}
+
 fn resting_imu() -> ImuSample {
     ImuSample {
         f_b_mps2: Vector3::new(0.0, 0.0, -Parameters::paper_airframe().g),

@@ -167,6 +167,88 @@ pub fn coverage(
     }))
 }
 
+/// The heading error once the heading is known: the attitude error's rotation about down.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct HeadingError {
+    /// RMS, deg (NaN without rows).
+    pub rms_deg: f64,
+    /// Largest |error|, deg.
+    pub max_deg: f64,
+    /// Rows counted (from the estimation window's start, with `heading_known`).
+    pub rows: usize,
+}
+
+/// One row's verdict of the filter on itself.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HealthRow {
+    /// `t_true_s`.
+    pub t_s: f64,
+    /// `healthy`.
+    pub healthy: bool,
+    /// `heading_known`.
+    pub heading_known: bool,
+    /// The heading error (rotation about down of the attitude error), deg.
+    pub heading_error_deg: f64,
+}
+
+/// The heading error of the run in `dir` (its `estimate.csv` and `truth.csv`), and the filter's
+/// health row by row.
+pub fn heading_and_health(
+    dir: &std::path::Path,
+    options: &MetricsOptions,
+) -> Result<(HeadingError, Vec<HealthRow>), ReportError> {
+    let e = Table::read(dir, ESTIMATE_CSV)?;
+    let tr = Table::read(dir, TRUTH_CSV)?;
+    let t = tr.column("t_true_s")?;
+    let known = e.column("heading_known")?;
+    let healthy = e.column("healthy")?;
+    let est = [
+        e.column("roll_deg")?,
+        e.column("pitch_deg")?,
+        e.column("yaw_deg")?,
+    ];
+    let tru = [
+        tr.column("roll_deg")?,
+        tr.column("pitch_deg")?,
+        tr.column("yaw_deg")?,
+    ];
+    let rows = t.len().min(e.len());
+    let t0 = t.first().copied().unwrap_or(0.0);
+    let (mut sum, mut max, mut n) = (0.0, 0.0f64, 0usize);
+    let mut health = Vec::with_capacity(rows);
+    for i in 0..rows {
+        let d = attitude_error_ned_deg(
+            [est[0][i], est[1][i], est[2][i]],
+            [tru[0][i], tru[1][i], tru[2][i]],
+        )[2];
+        health.push(HealthRow {
+            t_s: t[i],
+            healthy: healthy[i] == 1.0,
+            heading_known: known[i] == 1.0,
+            heading_error_deg: d,
+        });
+        if t[i] - t0 < options.estimation_start_s || known[i] != 1.0 {
+            continue;
+        }
+        sum += d * d;
+        max = max.max(d.abs());
+        n += 1;
+    }
+    let rms_deg = if n == 0 {
+        f64::NAN
+    } else {
+        (sum / n as f64).sqrt()
+    };
+    Ok((
+        HeadingError {
+            rms_deg,
+            max_deg: max,
+            rows: n,
+        },
+        health,
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

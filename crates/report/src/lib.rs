@@ -27,7 +27,9 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-pub use coverage::{attitude_error_ned_deg, coverage, Coverage};
+pub use coverage::{
+    attitude_error_ned_deg, coverage, heading_and_health, Coverage, HeadingError, HealthRow,
+};
 pub use data::{BARO_CSV, ESTIMATE_CSV, GPS_CSV, TRUTH_CSV};
 pub use plot::{plots, MAX_POINTS_PER_SERIES, PLOT_FILES};
 

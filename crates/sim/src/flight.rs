@@ -175,6 +175,34 @@ impl Outputs {
     }
 }
 
+/// The daemon's configuration as flown, in the output directory: the airframe file with the
+/// simulated installation's magnetometer calibration (`nav-daemon replay --config` it with
+/// `link.cap`).
+pub const DAEMON_CONFIG: &str = "daemon.toml";
+
+/// `base` (a configuration file's text) with its `[magnetometer]` section replaced by `cal`.
+pub fn with_mag_calibration(base: &str, cal: &heli_config::MagCalibration) -> String {
+    let mut out = String::new();
+    let mut skipping = false;
+    for line in base.lines() {
+        let header = line.trim_start().starts_with('[');
+        if header {
+            skipping = line.trim() == "[magnetometer]";
+        }
+        if !skipping {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    let b = cal.hard_iron_t * 1e6;
+    let s = &cal.soft_iron;
+    out.push_str(&format!(
+        "\n[magnetometer]\n# The simulated installation's calibration (heli-sim).\nhard_iron_ut = [{:?}, {:?}, {:?}]\nsoft_iron = [[{:?}, {:?}, {:?}], [{:?}, {:?}, {:?}], [{:?}, {:?}, {:?}]]\n",
+        b.x, b.y, b.z, s[(0, 0)], s[(0, 1)], s[(0, 2)], s[(1, 0)], s[(1, 1)], s[(1, 2)], s[(2, 0)], s[(2, 1)], s[(2, 2)]
+    ));
+    out
+}
+
 /// Flies the scenario.
 pub fn fly(
     opts: &FlightOptions,
@@ -184,8 +212,20 @@ pub fn fly(
         .world
         .unwrap_or_else(|| crate::world::World::draw(opts.seed));
     let setup = opts.scenario.setup_in(opts.seed, world);
-    let settings = nav_daemon::settings::load(opts.config.as_deref(), Some(opts.model))
+    let mut settings = nav_daemon::settings::load(opts.config.as_deref(), Some(opts.model))
         .map_err(|e| FlightError::Setup(e.to_string()))?;
+    // The simulated user calibrated this installation's magnetometer (the configuration's own
+    // calibration is another helicopter's), and the configuration as flown goes with the flight's
+    // recordings, so that they replay to the same estimate.
+    settings.measure.mag_calibration = setup.mag_calibration;
+    let base = match &opts.config {
+        None => nav_daemon::settings::shipped_text().to_owned(),
+        Some(p) => std::fs::read_to_string(p).map_err(|e| FlightError::Io(p.clone(), e))?,
+    };
+    std::fs::create_dir_all(&opts.out_dir).map_err(|e| FlightError::Io(opts.out_dir.clone(), e))?;
+    let flown = opts.out_dir.join(DAEMON_CONFIG);
+    std::fs::write(&flown, with_mag_calibration(&base, &setup.mag_calibration))
+        .map_err(|e| FlightError::Io(flown.clone(), e))?;
     // The daemon hovers at its configured point; a piloted scenario has none.
     let hover_point = setup
         .hover_point

@@ -64,7 +64,23 @@ pub struct Setup {
     pub hover_point: Option<[f64; 3]>,
     /// Where, when and facing which way the flight starts.
     pub world: World,
+    /// The magnetometer calibration the simulated user flew before this flight and put in the
+    /// daemon's configuration: the true hard iron within a calibration's residual
+    /// ([`MAG_CALIBRATION_RESIDUAL_UT`]).
+    pub mag_calibration: heli_config::MagCalibration,
 }
+
+/// Hard-iron offset of the simulated installations, µT per body axis (uniform ±): what a mounting
+/// near servos and a battery gives.
+pub const MAG_HARD_IRON_UT: f64 = 1.0;
+
+/// 1σ per axis of what a calibration flight leaves of the hard iron, µT (an ellipsoid fit over a
+/// few rotations, against the HMR2300's 0.05 µT noise: ArduPilot's MagFit reports residuals of this
+/// order).
+pub const MAG_CALIBRATION_RESIDUAL_UT: f64 = 0.05;
+
+/// RNG stream of the installation draw.
+const INSTALLATION_STREAM: u64 = 0x4_0000;
 
 /// Mode-switch pulse that lets the daemon fly (the MCU's threshold is 1500 µs).
 pub const MODE_AUTONOMOUS_US: u16 = 1900;
@@ -132,6 +148,16 @@ impl Scenario {
         sensors.imu.earth_field_ned_ut = world.field_ned_ut;
         sensors.mag.earth_field_ned_ut = world.field_ned_ut;
         sensors.baro.ground_elevation_m = world.site[2];
+        let mut rng = crate::rng::Rng::stream(seed, INSTALLATION_STREAM);
+        let hard_iron: [f64; 3] =
+            core::array::from_fn(|_| rng.uniform_in(-MAG_HARD_IRON_UT, MAG_HARD_IRON_UT));
+        sensors.mag.hard_iron_ut = hard_iron;
+        let residual = rng.normal3([MAG_CALIBRATION_RESIDUAL_UT; 3]);
+        let mag_calibration = heli_config::MagCalibration {
+            hard_iron_t: (nalgebra::Vector3::from(hard_iron) + nalgebra::Vector3::from(residual))
+                * 1e-6,
+            soft_iron: nalgebra::Matrix3::identity(),
+        };
         let hover = [0.0, 0.0, -3.0];
         let pilot_flies = |sensors: SensorsConfig, path: Path| Setup {
             truth,
@@ -140,6 +166,7 @@ impl Scenario {
                 .map(|p| Box::new(p) as Box<dyn Pilot>),
             hover_point: None,
             world,
+            mag_calibration,
         };
         match self {
             Scenario::Hover => Setup {
@@ -151,6 +178,7 @@ impl Scenario {
                 })),
                 hover_point: Some(hover),
                 world,
+                mag_calibration,
             },
             Scenario::GpsDegraded => {
                 sensors.gps.thinning = Some(GpsThinning {
