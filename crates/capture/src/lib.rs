@@ -13,7 +13,8 @@
 //!
 //! All little-endian. `t_ns` is the time of the chunk's first byte at the wire, ns from the start of the
 //! capture, and records are in non-decreasing time order. UART bytes in one record went out back to
-//! back at the source's baud rate from that time.
+//! back at the line's baud rate from that time: the latest [`LineSettings`] record of the line (source
+//! 7), or, in a capture without one, the speed the reader assumes for it.
 
 #![deny(missing_docs)]
 
@@ -47,6 +48,8 @@ pub enum Source {
     Switches = 5,
     /// Pilot PWM pulse widths rising at this time, µs, u16 × 6 (12 bytes; 0 = no pulse).
     PilotPwm = 6,
+    /// A UART line's settings from this time on ([`LineSettings`], 8 bytes).
+    LineSettings = 7,
     /// MCU → board link bytes.
     LinkToBoard = 16,
     /// Board → MCU link bytes.
@@ -66,6 +69,7 @@ impl Source {
             4 => Self::BaroCalibration,
             5 => Self::Switches,
             6 => Self::PilotPwm,
+            7 => Self::LineSettings,
             16 => Self::LinkToBoard,
             17 => Self::LinkToMcu,
             255 => Self::Note,
@@ -80,8 +84,126 @@ impl Source {
             Self::BaroCalibration => Some(8),
             Self::Switches => Some(1),
             Self::PilotPwm => Some(12),
+            Self::LineSettings => Some(LineSettings::LEN),
             _ => None,
         }
+    }
+
+    /// Whether the source is a UART line (its payload is bytes on the wire, timed by its baud rate).
+    pub const fn is_uart(self) -> bool {
+        matches!(
+            self,
+            Self::Imu | Self::Gps | Self::Mag | Self::LinkToBoard | Self::LinkToMcu
+        )
+    }
+}
+
+/// Parity of a UART line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Parity {
+    /// No parity bit.
+    None = 0,
+    /// Odd parity.
+    Odd = 1,
+    /// Even parity.
+    Even = 2,
+}
+
+/// A UART line's settings (source 7): which line, its speed and its character framing, from the
+/// record's time on.
+///
+/// ```text
+/// line u8 (the line's source id: 0, 1, 2, 16 or 17) | baud u32 | data bits u8 (5-9) | parity u8 (0 none, 1 odd, 2 even) | stop bits u8 (1 or 2)
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct LineSettings {
+    /// The line: a UART source ([`Source::is_uart`]).
+    pub line: Source,
+    /// Bits per second.
+    pub baud: u32,
+    /// Data bits per character, 5-9.
+    pub data_bits: u8,
+    /// Parity.
+    pub parity: Parity,
+    /// Stop bits, 1 or 2.
+    pub stop_bits: u8,
+}
+
+impl LineSettings {
+    /// Payload length.
+    pub const LEN: usize = 8;
+
+    /// `line` at `baud`, 8 data bits, no parity, 1 stop bit (every line of this helicopter).
+    pub const fn uart_8n1(line: Source, baud: u32) -> Self {
+        Self {
+            line,
+            baud,
+            data_bits: 8,
+            parity: Parity::None,
+            stop_bits: 1,
+        }
+    }
+
+    /// Whether the framing is 8N1.
+    pub const fn is_8n1(&self) -> bool {
+        self.data_bits == 8 && matches!(self.parity, Parity::None) && self.stop_bits == 1
+    }
+
+    /// Bit times per character: start bit, data bits, parity bit, stop bits (8N1: 10).
+    pub const fn bits_per_char(&self) -> u32 {
+        let parity = match self.parity {
+            Parity::None => 0,
+            Parity::Odd | Parity::Even => 1,
+        };
+        1 + self.data_bits as u32 + parity + self.stop_bits as u32
+    }
+
+    /// The payload.
+    pub fn encode(&self) -> [u8; Self::LEN] {
+        let b = self.baud.to_le_bytes();
+        [
+            self.line as u8,
+            b[0],
+            b[1],
+            b[2],
+            b[3],
+            self.data_bits,
+            self.parity as u8,
+            self.stop_bits,
+        ]
+    }
+
+    /// Reads a payload; the error says which field is wrong.
+    pub fn decode(bytes: &[u8]) -> Result<Self, &'static str> {
+        let [line, b0, b1, b2, b3, data_bits, parity, stop_bits] = *bytes else {
+            return Err("payload must be 8 bytes");
+        };
+        let line = Source::from_wire(line)
+            .filter(|s| s.is_uart())
+            .ok_or("line is not a UART source (0, 1, 2, 16 or 17)")?;
+        let baud = u32::from_le_bytes([b0, b1, b2, b3]);
+        if baud == 0 {
+            return Err("baud is 0");
+        }
+        if !(5..=9).contains(&data_bits) {
+            return Err("data bits not in 5-9");
+        }
+        let parity = match parity {
+            0 => Parity::None,
+            1 => Parity::Odd,
+            2 => Parity::Even,
+            _ => return Err("parity not 0, 1 or 2"),
+        };
+        if !(1..=2).contains(&stop_bits) {
+            return Err("stop bits not 1 or 2");
+        }
+        Ok(Self {
+            line,
+            baud,
+            data_bits,
+            parity,
+            stop_bits,
+        })
     }
 }
 
@@ -94,6 +216,16 @@ pub struct Record {
     pub source: Source,
     /// The bytes.
     pub bytes: Vec<u8>,
+}
+
+impl Record {
+    /// The line settings a [`Source::LineSettings`] record carries (a reader has checked them).
+    pub fn line_settings(&self) -> Option<LineSettings> {
+        match self.source {
+            Source::LineSettings => LineSettings::decode(&self.bytes).ok(),
+            _ => None,
+        }
+    }
 }
 
 /// Why a capture cannot be read.
@@ -137,6 +269,13 @@ pub enum CaptureError {
         /// The length found.
         found: usize,
     },
+    /// A line-settings record (source 7) whose fields are out of range.
+    BadLineSettings {
+        /// Byte offset of the record.
+        offset: u64,
+        /// Which field, and how.
+        why: &'static str,
+    },
     /// A record's time is earlier than the previous one's.
     TimeGoesBack {
         /// Byte offset of the record.
@@ -179,6 +318,9 @@ impl fmt::Display for CaptureError {
                     "record at byte {offset}: {source:?} must be {} bytes, found {found}",
                     source.fixed_len().unwrap_or(0)
                 )
+            }
+            Self::BadLineSettings { offset, why } => {
+                write!(f, "record at byte {offset}: line settings: {why}")
             }
             Self::TimeGoesBack {
                 offset,
@@ -233,6 +375,12 @@ impl<W: Write> CaptureWriter<W> {
             self.out.write_all(chunk)?;
         }
         Ok(())
+    }
+
+    /// Appends a line-settings record (source 7): `settings.line` runs so from `t_ns` on. A writer
+    /// puts one at the start of the capture for each UART line it records, before the line's bytes.
+    pub fn write_line_settings(&mut self, t_ns: u64, settings: &LineSettings) -> io::Result<()> {
+        self.write(t_ns, Source::LineSettings, &settings.encode())
     }
 
     /// Flushes the underlying writer (a recorder flushes now and then, so a kill loses little).
@@ -317,6 +465,10 @@ impl<R: Read> CaptureReader<R> {
                 });
             }
         }
+        if source == Source::LineSettings {
+            LineSettings::decode(&bytes)
+                .map_err(|why| CaptureError::BadLineSettings { offset, why })?;
+        }
         if t_ns < self.previous_ns {
             return Err(CaptureError::TimeGoesBack {
                 offset,
@@ -372,6 +524,116 @@ mod tests {
         let bytes = capture(&[(0x0102_0304_0506_0708, Source::Switches, vec![0x03])]);
         assert_eq!(&bytes[..16], b"HELICAP1\x01\x00\x10\x00\x00\x00\x00\x00");
         assert_eq!(&bytes[16..], &[8, 7, 6, 5, 4, 3, 2, 1, 5, 1, 0, 3]);
+    }
+
+    /// The hex bytes of the doc's ```text block that follows `marker`.
+    fn doc_hex(marker: &str) -> Vec<u8> {
+        let doc = include_str!("../../../docs/capture-format.md");
+        let after = &doc[doc.find(marker).expect("marker in the doc")..];
+        let block = after
+            .split("```text\n")
+            .nth(1)
+            .and_then(|b| b.split("```").next())
+            .expect("a text block after the marker");
+        block
+            .split_whitespace()
+            .map(|h| u8::from_str_radix(h, 16).expect("hex byte"))
+            .collect()
+    }
+
+    #[test]
+    fn line_settings_are_exactly_the_documented_bytes() {
+        let gps = LineSettings::uart_8n1(Source::Gps, 115_200);
+        let mut w = CaptureWriter::new(Vec::new()).expect("vec");
+        w.write_line_settings(0, &gps).expect("vec");
+        let bytes = w.finish().expect("vec");
+        assert_eq!(
+            &bytes[16..],
+            doc_hex("Example: the GPS line at 115200").as_slice()
+        );
+        assert_eq!(gps.bits_per_char(), 10);
+        let records: Vec<Record> = CaptureReader::new(bytes.as_slice())
+            .expect("header")
+            .collect::<Result<_, _>>()
+            .expect("records");
+        assert_eq!(records[0].line_settings(), Some(gps));
+        let odd = LineSettings {
+            data_bits: 7,
+            parity: Parity::Even,
+            stop_bits: 2,
+            ..LineSettings::uart_8n1(Source::LinkToMcu, 9600)
+        };
+        assert_eq!(LineSettings::decode(&odd.encode()), Ok(odd));
+        assert_eq!(odd.bits_per_char(), 11);
+        assert!(!odd.is_8n1());
+    }
+
+    #[test]
+    fn a_capture_without_line_settings_reads_as_before() {
+        // The bytes of a version-1 file written before source 7 existed.
+        let mut old = b"HELICAP1\x01\x00\x10\x00\x00\x00\x00\x00".to_vec();
+        old.extend([5, 0, 0, 0, 0, 0, 0, 0, 1, 2, 0, 0xB5, 0x62]);
+        let records: Vec<Record> = CaptureReader::new(old.as_slice())
+            .expect("header")
+            .collect::<Result<_, _>>()
+            .expect("records");
+        assert_eq!(records.len(), 1);
+        assert_eq!(
+            (
+                records[0].t_ns,
+                records[0].source,
+                records[0].line_settings()
+            ),
+            (5, Source::Gps, None)
+        );
+    }
+
+    #[test]
+    fn bad_line_settings_are_rejected_with_the_field() {
+        let err = |payload: [u8; 8]| -> String {
+            let bytes = capture(&[(0, Source::LineSettings, payload.to_vec())]);
+            match CaptureReader::new(bytes.as_slice()).map(|r| r.collect::<Result<Vec<_>, _>>()) {
+                Err(e) | Ok(Err(e)) => e.to_string(),
+                Ok(Ok(_)) => "ok".into(),
+            }
+        };
+        let good = LineSettings::uart_8n1(Source::Imu, 38_400).encode();
+        assert_eq!(err(good), "ok");
+        let with = |k: usize, v: u8| {
+            let mut p = good;
+            p[k] = v;
+            p
+        };
+        assert_eq!(
+            err(with(0, 3)),
+            "record at byte 16: line settings: line is not a UART source (0, 1, 2, 16 or 17)"
+        );
+        assert_eq!(
+            err([0, 0, 0, 0, 0, 8, 0, 1]),
+            "record at byte 16: line settings: baud is 0"
+        );
+        assert_eq!(
+            err(with(5, 4)),
+            "record at byte 16: line settings: data bits not in 5-9"
+        );
+        assert_eq!(
+            err(with(6, 3)),
+            "record at byte 16: line settings: parity not 0, 1 or 2"
+        );
+        assert_eq!(
+            err(with(7, 0)),
+            "record at byte 16: line settings: stop bits not 1 or 2"
+        );
+        let short = capture(&[(0, Source::LineSettings, vec![1, 0, 0x96, 0])]);
+        assert_eq!(
+            CaptureReader::new(short.as_slice())
+                .expect("header")
+                .next()
+                .map(|r| r.map_err(|e| e.to_string())),
+            Some(Err(
+                "record at byte 16: LineSettings must be 8 bytes, found 4".into()
+            ))
+        );
     }
 
     #[test]

@@ -299,6 +299,7 @@ pub fn fly(
                 // The calibration words reach the virtual MCU through its configuration; the sensor
                 // models emit no link traffic or notes.
                 ChunkSource::BaroCalibration
+                | ChunkSource::LineSettings
                 | ChunkSource::LinkToBoard
                 | ChunkSource::LinkToMcu
                 | ChunkSource::Note => {}

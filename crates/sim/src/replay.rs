@@ -147,6 +147,7 @@ pub fn replay_capture(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError
                     }
                 }
                 Source::BaroCalibration
+                | Source::LineSettings
                 | Source::LinkToBoard
                 | Source::LinkToMcu
                 | Source::Note => {}
