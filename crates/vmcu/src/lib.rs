@@ -5,8 +5,13 @@
 //! the hardware does:
 //!
 //! * **UART reception.** Bytes injected on a sensor port go out "on the wire" back to back at the
-//!   port's baud rate (8N1: 10 bit times per byte); each byte raises its receive interrupt when its
-//!   stop bit is in.
+//!   line's baud rate (8N1: 10 bit times per byte); each byte raises its receive interrupt when its
+//!   stop bit is in. The MCU's UART runs at the speed the firmware's start-up set
+//!   ([`HarnessConfig::startup`], [`HarnessConfig::uart_baud`]); when that is not the line's speed,
+//!   the UART samples the line's bits at its own speed, as the hardware does: a start bit on each
+//!   falling edge, data and stop bits in the middle of its own bit times, and a stop bit read as 0 is
+//!   a framing error (the byte is dropped and counted, as the board's handler does). A receiver
+//!   configured for the wrong speed therefore sees garbage and framing errors, not the sensor's bytes.
 //! * **Interrupt entry and priorities.** A handler starts after a random latency (uniform in
 //!   [`HarnessConfig::isr_latency_ns`]) and never before the handler of equal or higher priority that
 //!   is running has finished; it runs for [`HarnessConfig::isr_duration_ns`]. The three sensor UARTs
@@ -32,6 +37,7 @@ use firmware_mcu::baro::{BaroScheduler, BaroStart, Ms5534Bus};
 use firmware_mcu::framer::{UartFramer, GX1_FRAMING, HMR2300_FRAMING, UBX_FRAMING};
 use firmware_mcu::inputs::{PwmCapture, SwitchCapture};
 use firmware_mcu::mcu::{Channels, Config, Mcu, ServoOutputs, GPS_BUF, IMU_BUF, MAG_BUF};
+use firmware_mcu::startup::StartupConfig;
 use heli_protocol::{PWM_CHANNELS, SENSOR_FRAME_LEN};
 use heli_sensors::ms5534;
 
@@ -62,11 +68,11 @@ pub struct HarnessConfig {
     pub isr_duration_ns: u64,
     /// How long the main loop takes from wake-up to a frame ready to send, ns.
     pub main_loop_ns: u64,
-    /// Baud rates.
+    /// The IMU line's speed: what the 3DM-GX1 transmits at, bit/s.
     pub imu_baud: u32,
-    /// GPS UART baud.
+    /// The GPS line's speed: what the u-blox transmits at.
     pub gps_baud: u32,
-    /// Magnetometer UART baud.
+    /// The magnetometer line's speed: what the HMR2300 transmits at.
     pub mag_baud: u32,
     /// Link baud (both directions).
     pub link_baud: u32,
@@ -74,6 +80,39 @@ pub struct HarnessConfig {
     pub baro_words: [u16; 4],
     /// The firmware's main-loop configuration.
     pub mcu: Config,
+    /// The firmware's sensor start-up configuration: the speeds its start-up sets the sensor UARTs to
+    /// ([`HarnessConfig::uart_baud`]). The virtual MCU does not play the start-up's command exchange
+    /// (the simulated sensors stream from the start, as configured); it takes the UARTs at the speeds
+    /// the sequence ends with.
+    pub startup: StartupConfig,
+}
+
+impl HarnessConfig {
+    /// The speed the firmware's start-up leaves `port`'s UART at: `startup.imu_baud`,
+    /// `startup.gps_baud` (the u-blox sequence sends no CFG-PRT: the receiver stays at the speed it
+    /// is found at), and for the magnetometer the speed of the HMR2300 sequence's last step (19200:
+    /// the sequence switches the device there with `*99!BR=F`).
+    pub fn uart_baud(&self, port: SensorPort) -> u32 {
+        match port {
+            SensorPort::Imu => self.startup.imu_baud,
+            SensorPort::Gps => self.startup.gps_baud,
+            SensorPort::Mag => heli_sensors::hmr2300::startup_binary_154_continuous(
+                self.startup.mag_device,
+                self.startup.mag_current_baud,
+            )
+            .last()
+            .map_or(19_200, |step| step.baud.bps()),
+        }
+    }
+
+    /// The line's speed of `port`.
+    pub fn line_baud(&self, port: SensorPort) -> u32 {
+        match port {
+            SensorPort::Imu => self.imu_baud,
+            SensorPort::Gps => self.gps_baud,
+            SensorPort::Mag => self.mag_baud,
+        }
+    }
 }
 
 impl Default for HarnessConfig {
@@ -91,6 +130,7 @@ impl Default for HarnessConfig {
             link_baud: 230_400,
             baro_words: [46940, 40217, 25172, 47212],
             mcu: Config::default(),
+            startup: StartupConfig::DEFAULT,
         }
     }
 }
@@ -117,6 +157,8 @@ pub struct ServoChange {
 enum Event {
     /// A byte's stop bit is in: its receive interrupt is requested.
     SensorByte(SensorPort, u8),
+    /// A character whose stop bit the UART read as 0: its interrupt reports a framing error.
+    SensorFramingError(SensorPort),
     /// A byte from the board arrived on the link.
     LinkRx(u8),
     /// A PWM input edge, latched by the timer.
@@ -226,6 +268,11 @@ pub struct VirtualMcu {
     /// 1 ms tick.
     link_spotter: heli_protocol::StreamDecoder<heli_protocol::CommandFrame>,
     command_log: Vec<AppliedCommand>,
+    /// Per sensor UART: when its receiver, after a character read at a speed other than the line's,
+    /// hunts for the next start bit again.
+    rx_hunting_from_ns: [u64; 3],
+    /// Per sensor UART: framing errors.
+    framing_errors: [u32; 3],
 }
 
 /// A valid command frame the MCU's main loop consumed, and when (its servo outputs are updated in the
@@ -268,19 +315,19 @@ impl VirtualMcu {
                 channels.imu.producer().expect(take),
                 &channels.imu_rx,
                 GX1_FRAMING,
-                config.imu_baud,
+                config.uart_baud(SensorPort::Imu),
             ),
             gps: UartFramer::for_baud(
                 channels.gps.producer().expect(take),
                 &channels.gps_rx,
                 UBX_FRAMING,
-                config.gps_baud,
+                config.uart_baud(SensorPort::Gps),
             ),
             mag: UartFramer::for_baud(
                 channels.mag.producer().expect(take),
                 &channels.mag_rx,
                 HMR2300_FRAMING,
-                config.mag_baud,
+                config.uart_baud(SensorPort::Mag),
             ),
             pwm: channels
                 .pwm
@@ -302,6 +349,8 @@ impl VirtualMcu {
             observed_commands: heli_protocol::StreamDecoder::new(),
             link_spotter: heli_protocol::StreamDecoder::new(),
             command_log: Vec::new(),
+            rx_hunting_from_ns: [0; 3],
+            framing_errors: [0; 3],
         };
         vm.schedule(50_000_000, Event::BaroTick);
         vm.schedule(1_000_000, Event::Periodic);
@@ -329,18 +378,43 @@ impl VirtualMcu {
         self.frames_sent
     }
 
-    /// Bytes whose start bit leaves the sensor at `t_ns`, back to back at the port's baud rate (a
-    /// chunk injected while the previous one is still on the wire follows it).
+    /// Bytes whose start bit leaves the sensor at `t_ns`, back to back at the line's baud rate (a
+    /// chunk injected while the previous one is still on the wire follows it). At a UART speed other
+    /// than the line's, the UART receives what its own sampling makes of the bits (module docs).
     pub fn inject(&mut self, port: SensorPort, t_ns: u64, bytes: &[u8]) {
-        let baud = match port {
-            SensorPort::Imu => self.config.imu_baud,
-            SensorPort::Gps => self.config.gps_baud,
-            SensorPort::Mag => self.config.mag_baud,
-        };
-        let byte_ns = byte_time_ns(baud);
+        let line_baud = self.config.line_baud(port);
+        let uart_baud = self.config.uart_baud(port);
+        let byte_ns = byte_time_ns(line_baud);
         let start = self.wires[port as usize].reserve(t_ns, bytes.len() as u64 * byte_ns);
-        for (k, &b) in bytes.iter().enumerate() {
-            self.schedule(start + (k as u64 + 1) * byte_ns, Event::SensorByte(port, b));
+        if line_baud == uart_baud {
+            for (k, &b) in bytes.iter().enumerate() {
+                self.schedule(start + (k as u64 + 1) * byte_ns, Event::SensorByte(port, b));
+            }
+            return;
+        }
+        let hunting = &mut self.rx_hunting_from_ns[port as usize];
+        let received = sample_at_other_speed(start, bytes, line_baud, uart_baud, hunting);
+        for (t, character) in received {
+            let event = match character {
+                Ok(b) => Event::SensorByte(port, b),
+                Err(FramingError) => Event::SensorFramingError(port),
+            };
+            self.schedule(t, event);
+        }
+    }
+
+    /// Framing errors the UART of `port` has seen (characters whose stop bit read 0; only a UART at
+    /// another speed than its line's makes them here).
+    pub fn framing_errors(&self, port: SensorPort) -> u32 {
+        self.framing_errors[port as usize]
+    }
+
+    /// The firmware's receive counters of `port` (messages published, bytes dropped, truncated).
+    pub fn rx_counters(&self, port: SensorPort) -> firmware_mcu::framer::RxCountersSnapshot {
+        match port {
+            SensorPort::Imu => self.channels.imu_rx.snapshot(),
+            SensorPort::Gps => self.channels.gps_rx.snapshot(),
+            SensorPort::Mag => self.channels.mag_rx.snapshot(),
         }
     }
 
@@ -430,6 +504,16 @@ impl VirtualMcu {
                     let wake = start + self.config.isr_duration_ns;
                     self.schedule(wake + self.config.main_loop_ns, Event::MainLoop);
                 }
+            }
+            Event::SensorFramingError(port) => {
+                // The handler runs, reads the error flags, counts and drops the byte (board.rs).
+                self.sensor_isr_start(self.now_ns);
+                self.framing_errors[port as usize] += 1;
+                let overruns = &self.channels.uart_overruns;
+                overruns.store(
+                    overruns.load(std::sync::atomic::Ordering::Relaxed) + 1,
+                    std::sync::atomic::Ordering::Relaxed,
+                );
             }
             Event::LinkRx(byte) => {
                 self.link_rx.push_back(byte);
@@ -541,6 +625,69 @@ impl Wire {
     }
 }
 
+/// A character whose stop bit was read as 0.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FramingError;
+
+/// What a UART at `uart_baud` receives of `bytes` sent back to back at `line_baud` (8N1) from
+/// `start_ns`: each character with the time its interrupt is requested (the end of its stop bit as the
+/// UART times it). `hunting_from_ns` is when the receiver looks for a start bit again after its
+/// previous character, updated. The line is idle (1) outside the chunk.
+fn sample_at_other_speed(
+    start_ns: u64,
+    bytes: &[u8],
+    line_baud: u32,
+    uart_baud: u32,
+    hunting_from_ns: &mut u64,
+) -> Vec<(u64, Result<u8, FramingError>)> {
+    let line_bit = 1e9 / f64::from(line_baud.max(1));
+    let uart_bit = 1e9 / f64::from(uart_baud.max(1));
+    let start = start_ns as f64;
+    let bits = bytes.len() * 10;
+    // The line's level in bit `k` of the chunk (k < 0 or past the end: idle).
+    let level = |k: i64| -> bool {
+        let Ok(k) = usize::try_from(k) else {
+            return true;
+        };
+        match (bytes.get(k / 10), k % 10) {
+            (None, _) => true,
+            (Some(_), 0) => false,
+            (Some(b), j @ 1..=8) => (b >> (j - 1)) & 1 == 1,
+            (Some(_), _) => true,
+        }
+    };
+    let level_at = |t: f64| level(((t - start) / line_bit).floor() as i64);
+    let mut out = Vec::new();
+    let mut hunt = (*hunting_from_ns as f64).max(start);
+    // Falling edges are at bit boundaries k whose bit k-1 is 1 and bit k is 0.
+    let mut k = ((hunt - start) / line_bit).ceil().max(0.0) as i64;
+    while (k as usize) < bits {
+        let falling = level(k - 1) && !level(k);
+        if !falling {
+            k += 1;
+            continue;
+        }
+        let edge = start + k as f64 * line_bit;
+        let sample = |m: u32| level_at(edge + (f64::from(m) + 0.5) * uart_bit);
+        if sample(0) {
+            // A glitch, not a start bit: hunt on.
+            k += 1;
+            continue;
+        }
+        let byte = (1..=8u32).fold(0u8, |b, m| b | (u8::from(sample(m)) << (m - 1)));
+        let character = if sample(9) {
+            Ok(byte)
+        } else {
+            Err(FramingError)
+        };
+        out.push(((edge + 10.0 * uart_bit).round() as u64, character));
+        hunt = edge + 9.5 * uart_bit;
+        k = ((hunt - start) / line_bit).ceil() as i64;
+    }
+    *hunting_from_ns = hunt.round() as u64;
+    out
+}
+
 /// Time of one 8N1 character at `baud`, ns.
 pub fn byte_time_ns(baud: u32) -> u64 {
     10_000_000_000 / u64::from(baud.max(1))
@@ -548,3 +695,49 @@ pub fn byte_time_ns(baud: u32) -> u64 {
 
 /// Number of pilot PWM inputs.
 pub const PWM_INPUTS: usize = PWM_CHANNELS;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn received(bytes: &[u8], line: u32, uart: u32) -> Vec<Result<u8, FramingError>> {
+        let mut hunting = 0;
+        sample_at_other_speed(1_000_000, bytes, line, uart, &mut hunting)
+            .into_iter()
+            .map(|(_, c)| c)
+            .collect()
+    }
+
+    #[test]
+    fn a_uart_within_its_tolerance_reads_the_bytes() {
+        // 2 % slow: the middle of the stop bit is still inside it.
+        let bytes = [0xB5, 0x62, 0x01, 0x06, 0x34, 0x00, 0xFF, 0x00];
+        let ok: Vec<_> = bytes.iter().map(|b| Ok(*b)).collect();
+        assert_eq!(received(&bytes, 9600, 9408), ok);
+    }
+
+    #[test]
+    fn a_uart_at_the_wrong_speed_sees_garbage_and_framing_errors() {
+        let nav_sol: Vec<u8> = (0..60u8).map(|k| k.wrapping_mul(37) ^ 0xB5).collect();
+        // A 115200 line at a 9600 UART: one sampled character per 12 line characters at most, and
+        // the bytes are not the sent ones.
+        let slow = received(&nav_sol, 115_200, 9600);
+        assert!(slow.len() < 10, "{slow:?}");
+        assert!(slow.iter().any(|c| c.is_err()), "{slow:?}");
+        // A 9600 line at a 115200 UART: each line bit lasts 12 UART bits; every start bit is a
+        // character whose stop bit falls inside a data bit of the line or not, never the byte sent.
+        let fast = received(&nav_sol, 9600, 115_200);
+        assert!(!fast.is_empty());
+        let sent: Vec<_> = nav_sol.iter().map(|b| Ok(*b)).collect();
+        assert_ne!(fast, sent);
+        assert!(fast.iter().any(|c| c.is_err()), "{fast:?}");
+    }
+
+    #[test]
+    fn the_interrupt_comes_at_the_end_of_the_stop_bit_of_the_uart() {
+        let mut hunting = 0;
+        let out = sample_at_other_speed(0, &[0x55], 9600, 9500, &mut hunting);
+        assert_eq!(out, vec![(1_052_632, Ok(0x55))]);
+        assert_eq!(hunting, 1_000_000);
+    }
+}
