@@ -208,13 +208,21 @@ pub fn fly(
             h_m: setup.sensors.gps.origin[2],
         },
     ));
+    // The sensor lines' speeds of this seed; the firmware is started for them (sensors::lines).
+    let bauds = crate::sensors::SensorBauds::for_seed(opts.seed);
     let mut vm = VirtualMcu::new(HarnessConfig {
         seed: opts.seed,
         link_baud: opts.baud,
         baro_words: setup.sensors.baro.words,
         clock_start_us: (opts.seed.wrapping_mul(2_654_435_761) & 0xFFFF_FFFF) as u32,
-        ..HarnessConfig::default()
+        ..bauds.harness()
     });
+    // The pin capture starts with each line's speed (capture source 7), so a replay times it right.
+    for line in bauds.line_settings(opts.baud) {
+        out.pins
+            .write_line_settings(0, &line)
+            .map_err(out.io("pins.cap"))?;
+    }
     writeln!(out.truth, "t_true_s,x_m,y_m,z_m,vn_mps,ve_mps,vd_mps,roll_deg,pitch_deg,yaw_deg,p_radps,q_radps,r_radps,on_ground,wind_n_mps,wind_e_mps,wind_d_mps")
         .map_err(out.io("truth.csv"))?;
     writeln!(out.estimate, "{}", estimate_csv_header()).map_err(out.io("estimate.csv"))?;

@@ -47,6 +47,11 @@ pub fn finish(
         }),
     );
     extra.insert("baud".into(), json!(opts.baud));
+    let bauds = crate::sensors::SensorBauds::for_seed(opts.seed);
+    extra.insert(
+        "sensor_bauds".into(),
+        json!({ "imu": bauds.imu, "gps": bauds.gps, "mag": bauds.mag }),
+    );
     extra.insert(
         "frames".into(),
         json!({ "sent": result.frames_sent, "decoded": result.frames_decoded, "crc_errors": result.crc_errors }),

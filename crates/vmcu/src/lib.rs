@@ -37,7 +37,8 @@ use firmware_mcu::baro::{BaroScheduler, BaroStart, Ms5534Bus};
 use firmware_mcu::framer::{UartFramer, GX1_FRAMING, HMR2300_FRAMING, UBX_FRAMING};
 use firmware_mcu::inputs::{PwmCapture, SwitchCapture};
 use firmware_mcu::mcu::{Channels, Config, Mcu, ServoOutputs, GPS_BUF, IMU_BUF, MAG_BUF};
-use firmware_mcu::startup::StartupConfig;
+/// The firmware's start-up configuration ([`HarnessConfig::startup`]), re-exported for the harness's users.
+pub use firmware_mcu::startup::StartupConfig;
 use heli_protocol::{PWM_CHANNELS, SENSOR_FRAME_LEN};
 use heli_sensors::ms5534;
 

@@ -1,4 +1,7 @@
-//! u-blox TIM-LS, NAV-SOL only (60-byte frames at 9600 baud, 62.5 ms on the wire), 4 Hz.
+//! u-blox TIM-LS, NAV-SOL only (60-byte frames, 4 Hz), at the flight's GPS line speed
+//! ([`super::SensorBauds`]: 62.5 ms on the wire at 9600, 5.2 ms at 115200; [`nav_sol_wire_time_s`]).
+//! A chunk is stamped with its first byte's time; the bytes follow at the line's speed (the virtual
+//! MCU times them, and the pin capture's line-settings record says the speed).
 //!
 //! Epochs are aligned on GPS time (iTOW multiple of the period). At each epoch the position error in
 //! NED is a first-order Gauss-Markov process (σ, τ) plus white noise per axis, horizontal σ from the
@@ -13,6 +16,14 @@ use nalgebra::Vector3;
 use super::{ns, Chunk, ChunkSource, Window};
 use crate::rng::{GaussMarkov3, Rng};
 use crate::truth::Truth;
+
+/// A NAV-SOL frame's length on the wire, bytes (6 header + 52 payload + 2 checksum).
+pub const NAV_SOL_FRAME_LEN: usize = 60;
+
+/// How long a NAV-SOL frame takes on a line at `baud` (8N1), s.
+pub fn nav_sol_wire_time_s(baud: u32) -> f64 {
+    NAV_SOL_FRAME_LEN as f64 * 10.0 / f64::from(baud.max(1))
+}
 
 /// CEP / σ for a circular 2-D Gaussian: √(2 ln 2).
 pub const CEP_PER_SIGMA: f64 = 1.177_410_022_515_474_5;
@@ -230,7 +241,7 @@ impl GpsModel {
                     self.solution(t_e, truth.position_ned() + ep, truth.velocity_ned() + ev)
                 }
             };
-            let mut buf = [0u8; 60];
+            let mut buf = [0u8; NAV_SOL_FRAME_LEN];
             if let Ok(n) = msg.encode_frame(&mut buf) {
                 self.pending.push(Chunk {
                     t_ns: ns(t_e + self.config.latency_s),

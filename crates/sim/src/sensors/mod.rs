@@ -10,6 +10,7 @@ pub mod baro;
 pub mod discrete;
 pub mod gps;
 pub mod imu;
+pub mod lines;
 pub mod mag;
 
 use crate::truth::Truth;
@@ -20,10 +21,12 @@ pub use discrete::{
 };
 pub use gps::{GpsConfig, GpsErrorModel, GpsModel, GpsOutage, GpsThinning, OutageMode};
 pub use imu::{Gx1Model, GyroFailure, GyroFailureMode, ImuConfig, VibrationConfig};
+pub use lines::{SensorBauds, GPS_BAUDS};
 pub use mag::{Hmr2300Model, MagConfig};
 
 /// Where a chunk goes: the capture format's source (`docs/capture-format.md`); the sensor models emit
-/// sources 0-6 (the three UARTs, the barometer's words, switches, pilot PWM).
+/// sources 0-6 (the three UARTs, the barometer's words, switches, pilot PWM); the lines' speeds are
+/// the flight's [`SensorBauds`] (source 7 in the pin capture).
 pub use heli_capture::Source as ChunkSource;
 
 /// A piece of a sensor's output: what crossed the wire from `t_ns` on.

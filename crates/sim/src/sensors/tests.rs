@@ -593,3 +593,29 @@ fn imu_in_flight_with_turbulence_tracks_the_truth() {
     );
     assert!(m.abs() < 0.002 && (s / 0.006 - 1.0).abs() < 0.15, "{m} {s}");
 }
+
+#[test]
+fn a_nav_sol_takes_its_line_speed_on_the_wire() {
+    assert_eq!(gps::nav_sol_wire_time_s(9_600), 0.0625);
+    assert!((gps::nav_sol_wire_time_s(115_200) - 0.005_208_3).abs() < 1e-7);
+    // The encoder's frame is the length the wire time counts.
+    let mut buf = [0u8; 64];
+    let n = NavSol {
+        itow_ms: 0,
+        ftow_ns: 0,
+        week: 0,
+        gps_fix: GpsFix::Fix3D,
+        flags: flags::GPS_FIX_OK,
+        ecef_cm: [0; 3],
+        p_acc_cm: 0,
+        ecef_vel_cmps: [0; 3],
+        s_acc_cmps: 0,
+        pdop: 0,
+        reserved1: 0,
+        num_sv: 0,
+        reserved2: 0,
+    }
+    .encode_frame(&mut buf)
+    .expect("fits");
+    assert_eq!(n, gps::NAV_SOL_FRAME_LEN);
+}
