@@ -31,8 +31,19 @@
 //!   [`FrameInput`]'s GPS aid carries neither, so EKF2 is handed placeholders (10 satellites, PDOP 1)
 //!   that must not decide anything.
 //!
-//! Everything else — noises, gates, the 10 s GPS health time, bias learning — is EKF2's stock
-//! tuning (PX4 v1.16 defaults): the peer as most small autopilots fly it. EKF2 allocates its ring buffers on first use (and through the global allocator); that is
+//! * the GNSS accuracy requirements are those a PX4 user sets for a u-blox TIM-LS class receiver
+//!   ([`GnssRequirements::TIM_LS`]): `EKF2_REQ_EPH` 5 → 10 m, `EKF2_REQ_EPV` 8 → 15 m,
+//!   `EKF2_REQ_SACC` 1 m/s (stock). Such a receiver reports pAcc 4.7-6 m in open sky (the real
+//!   recording of issue 11; the simulated one 4.4 m), a 3-D 1σ figure, which we hand EKF2 as both
+//!   hacc and vacc (NAV-SOL has no separate horizontal and vertical accuracies). Above the stock 5 m
+//!   EKF2 refuses every fix and flies unaided, drifting hundreds of metres, which is no comparison;
+//!   a user of such a receiver raises the requirements above what it reports, with margin, and so do
+//!   we. Fixes are still weighted by their own pAcc (EKF2 takes max(hacc, `EKF2_GPS_P_NOISE`)), so
+//!   the looser check does not make a poor fix count more.
+//!
+//! Everything else — noises, gates, the 10 s GPS health time, bias learning, the drift checks on
+//! the ground — is EKF2's stock tuning (PX4 v1.16 defaults): the peer as most small autopilots fly
+//! it. EKF2 allocates its ring buffers on first use (and through the global allocator); that is
 //! the peer's business, not the daemon's (which never links this crate).
 
 #![deny(missing_docs)]
@@ -66,17 +77,50 @@ pub struct PeerConfig {
     pub mag_declination_deg: f64,
     /// EKF2's fusion horizon, ms: must exceed the oldest aid's age (GPS latency + a frame).
     pub delay_max_ms: f64,
+    /// The accuracies a fix must report to be used (`EKF2_REQ_*`).
+    pub gnss: GnssRequirements,
+}
+
+/// EKF2's GNSS quality requirements: a fix reporting worse accuracies is not used (`EKF2_REQ_EPH`,
+/// `EKF2_REQ_EPV`, `EKF2_REQ_SACC`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GnssRequirements {
+    /// Largest horizontal accuracy (hacc, 1σ) accepted, m: `EKF2_REQ_EPH`.
+    pub eph_m: f64,
+    /// Largest vertical accuracy (vacc) accepted, m: `EKF2_REQ_EPV`.
+    pub epv_m: f64,
+    /// Largest speed accuracy (sacc) accepted, m/s: `EKF2_REQ_SACC`.
+    pub sacc_mps: f64,
+}
+
+impl GnssRequirements {
+    /// PX4 v1.16's defaults: 5 m, 8 m, 1 m/s.
+    pub const PX4_DEFAULT: Self = Self {
+        eph_m: 5.0,
+        epv_m: 8.0,
+        sacc_mps: 1.0,
+    };
+
+    /// What a PX4 user sets for a u-blox TIM-LS class receiver, whose 3-D pAcc (handed as hacc and
+    /// vacc) is 4.4-6 m: 10 m, 15 m, 1 m/s (crate documentation).
+    pub const TIM_LS: Self = Self {
+        eph_m: 10.0,
+        epv_m: 15.0,
+        sacc_mps: 1.0,
+    };
 }
 
 impl PeerConfig {
     /// The peer of our filter configured as `ekf`: its IMU rate and notches, a declination of
-    /// `mag_declination_deg`, a 250 ms fusion horizon.
+    /// `mag_declination_deg`, a 250 ms fusion horizon, the GNSS requirements of a TIM-LS class
+    /// receiver (this helicopter's).
     pub fn like(ekf: &EkfConfig, mag_declination_deg: f64) -> Self {
         Self {
             imu_rate_hz: ekf.imu_rate_hz,
             notches: ekf.notches.clone(),
             mag_declination_deg,
             delay_max_ms: 250.0,
+            gnss: GnssRequirements::TIM_LS,
         }
     }
 }
@@ -180,6 +224,16 @@ impl Px4Peer {
         if !cfg.mag_declination_deg.is_finite() {
             return Err(PeerError::Config("mag_declination_deg"));
         }
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        for (v, field) in [
+            (cfg.gnss.eph_m, "gnss.eph_m"),
+            (cfg.gnss.epv_m, "gnss.epv_m"),
+            (cfg.gnss.sacc_mps, "gnss.sacc_mps"),
+        ] {
+            if !positive(v) {
+                return Err(PeerError::Config(field));
+            }
+        }
         let predict_interval_us = (1e6 / cfg.imu_rate_hz).round() as i32;
         let mut ekf = Ekf::with_config(Px4Timing {
             predict_interval_us,
@@ -197,6 +251,9 @@ impl Px4Peer {
             p.set_mag_check_mask(MagCheckControl::empty());
             let checks = GnssCheckControl::all() - GnssCheckControl::NSATS - GnssCheckControl::PDOP;
             p.set_gps_check_control(checks);
+            p.set_required_eph_m(cfg.gnss.eph_m as f32);
+            p.set_required_epv_m(cfg.gnss.epv_m as f32);
+            p.set_required_sacc_m_s(cfg.gnss.sacc_mps as f32);
         }
         let notches = ImuNotches::new(&cfg.notches, cfg.imu_rate_hz);
         Ok(Self {

@@ -74,6 +74,7 @@ fn config() -> PeerConfig {
         }],
         mag_declination_deg: 0.0,
         delay_max_ms: 250.0,
+        gnss: GnssRequirements::TIM_LS,
     }
 }
 
@@ -152,6 +153,39 @@ fn aids_before_the_first_imu_sample_are_counted_not_fused() {
     assert_eq!(peer.stats().imu, 0);
 }
 
+/// The GNSS position bit of EKF2's control status.
+fn fuses_gnss(e: &PeerEstimate) -> bool {
+    e.control_status & ekf2::ControlStatus::GNSS_POS.bits() != 0
+}
+
+#[test]
+fn fixes_of_a_tim_ls_class_receiver_are_fused() {
+    // pAcc 5.5 m: inside the real recording's 4.7-6 m, above EKF2's stock 5 m EKF2_REQ_EPH.
+    let mut inputs = frames(30.0, 0.0, Vector3::zeros());
+    for input in &mut inputs {
+        for timed in input.aids.iter_mut() {
+            if let Aid::Gps { p_acc_m, .. } = &mut timed.aid {
+                *p_acc_m = 5.5;
+            }
+        }
+    }
+    let (peer, e) = fly(&inputs);
+    assert!(peer.stats().gps > 100);
+    assert!(fuses_gnss(&e) && e.position_valid, "{e:?}");
+    assert!(peer.ekf.gps_checks_passed());
+    // With PX4's stock requirements the same fixes are refused.
+    let mut stock = Px4Peer::new(&PeerConfig {
+        gnss: GnssRequirements::PX4_DEFAULT,
+        ..config()
+    })
+    .expect("peer");
+    for input in &inputs {
+        stock.on_frame(input);
+    }
+    assert!(!fuses_gnss(&stock.estimate()), "{:?}", stock.estimate());
+    assert!(!stock.ekf.gps_checks_passed());
+}
+
 #[test]
 fn a_configuration_out_of_range_is_named() {
     for (field, cfg) in [
@@ -173,6 +207,16 @@ fn a_configuration_out_of_range_is_named() {
             "mag_declination_deg",
             PeerConfig {
                 mag_declination_deg: f64::INFINITY,
+                ..config()
+            },
+        ),
+        (
+            "gnss.eph_m",
+            PeerConfig {
+                gnss: GnssRequirements {
+                    eph_m: 0.0,
+                    ..GnssRequirements::TIM_LS
+                },
                 ..config()
             },
         ),
