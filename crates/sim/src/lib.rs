@@ -21,6 +21,7 @@ pub mod compare;
 pub mod flight;
 pub mod output;
 pub mod peer;
+pub mod reference;
 pub mod replay;
 pub mod rng;
 pub mod scenario;

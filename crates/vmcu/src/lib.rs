@@ -369,6 +369,15 @@ impl VirtualMcu {
         self.config.clock_start_us.wrapping_add(us as u64 as u32)
     }
 
+    /// The true time at which the MCU's µs clock read `mcu_us`, taking the reading nearest to true
+    /// time `near_ns` (the clock wraps every 71.6 min; a reading within ±35 min of `near_ns` is
+    /// unambiguous). Inverts [`VirtualMcu::mcu_clock_us`] to within a µs.
+    pub fn true_ns_of_mcu_us(&self, mcu_us: u32, near_ns: u64) -> u64 {
+        let ahead_us = mcu_us.wrapping_sub(self.mcu_clock_us(near_ns)) as i32;
+        let dt_ns = f64::from(ahead_us) * 1000.0 / (1.0 + self.config.clock_drift_ppm * 1e-6);
+        (near_ns as f64 + dt_ns).round().max(0.0) as u64
+    }
+
     /// The firmware's main-loop state (health counters, mode).
     pub fn mcu(&self) -> &Mcu {
         &self.mcu
@@ -732,6 +741,22 @@ mod tests {
         let sent: Vec<_> = nav_sol.iter().map(|b| Ok(*b)).collect();
         assert_ne!(fast, sent);
         assert!(fast.iter().any(|c| c.is_err()), "{fast:?}");
+    }
+
+    #[test]
+    fn the_mcu_clock_is_inverted_across_its_wrap() {
+        let vm = VirtualMcu::new(HarnessConfig::default());
+        // The default clock wraps 5 s into the run.
+        for t in [
+            0,
+            1_000_000,
+            4_999_999_000,
+            5_000_001_000,
+            3_600_000_000_000,
+        ] {
+            let back = vm.true_ns_of_mcu_us(vm.mcu_clock_us(t), t + 20_000_000);
+            assert!(back.abs_diff(t) <= 1_000, "{t} -> {back}");
+        }
     }
 
     #[test]
