@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use heli_sim::compare::{compare, CompareOptions};
 use heli_sim::flight::{fly, FlightOptions, FlightResult};
-use heli_sim::replay::{replay_capture, ReplayOptions};
+use heli_sim::replay::{replay_capture, ReplayOptions, SensorLineBauds};
 use heli_sim::scenario::Scenario;
 use nav_daemon::settings::ModelArg as Model;
 
@@ -74,16 +74,44 @@ enum Command {
         #[arg(long)]
         peer_px4: bool,
     },
-    /// Run a pin capture through both halves, open loop.
+    /// Run a pin capture through both halves, open loop; with --truth, score it as a flight.
     Replay {
-        /// The capture (sensor sources 0-6).
+        /// The capture (sensor sources 0-6, the lines' speeds from its line settings, source 7).
         capture: PathBuf,
         /// Output directory.
         #[arg(long)]
         out: PathBuf,
-        /// The estimator's process model.
-        #[arg(long, value_enum, default_value_t = Model::Helicopter)]
-        model: Model,
+        /// The daemon's airframe file (default: the shipped config/paper-heli.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override the configured process model.
+        #[arg(long, value_enum)]
+        model: Option<Model>,
+        /// Link baud rate (default: the capture's, else 230400).
+        #[arg(long)]
+        baud: Option<u32>,
+        /// The IMU line's speed (over the capture's line settings; default 38400).
+        #[arg(long)]
+        imu_baud: Option<u32>,
+        /// The GPS line's speed (over the capture's line settings; default 9600).
+        #[arg(long)]
+        gps_baud: Option<u32>,
+        /// The magnetometer line's speed (over the capture's line settings; default 19200).
+        #[arg(long)]
+        mag_baud: Option<u32>,
+        /// The firmware start-up's IMU speed, when it is not the line's (a misconfigured firmware).
+        #[arg(long)]
+        firmware_imu_baud: Option<u32>,
+        /// The firmware start-up's GPS speed, when it is not the line's (a misconfigured firmware).
+        #[arg(long)]
+        firmware_gps_baud: Option<u32>,
+        /// A reference trajectory (the simulator's truth.csv columns, capture time; see
+        /// docs/capture-format.md): write truth/gps/baro CSV, report.json and the plots.
+        #[arg(long)]
+        truth: Option<PathBuf>,
+        /// Also run PX4's EKF2 on the same decoded measurements (needs `--features px4`).
+        #[arg(long)]
+        peer_px4: bool,
     },
 }
 
@@ -195,12 +223,34 @@ fn main() -> ExitCode {
         Command::Replay {
             capture,
             out,
+            config,
             model,
+            baud,
+            imu_baud,
+            gps_baud,
+            mag_baud,
+            firmware_imu_baud,
+            firmware_gps_baud,
+            truth,
+            peer_px4,
         } => {
             match replay_capture(&ReplayOptions {
-                capture,
-                out_dir: out,
-                model: model.into(),
+                config,
+                model: model.map(Into::into),
+                link_baud: baud,
+                line_bauds: SensorLineBauds {
+                    imu: imu_baud,
+                    gps: gps_baud,
+                    mag: mag_baud,
+                },
+                firmware_bauds: SensorLineBauds {
+                    imu: firmware_imu_baud,
+                    gps: firmware_gps_baud,
+                    mag: None,
+                },
+                peer_px4,
+                truth,
+                ..ReplayOptions::new(capture, out)
             }) {
                 Ok(summary) => {
                     println!("{summary}");

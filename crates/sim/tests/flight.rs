@@ -125,11 +125,10 @@ fn the_same_seed_flies_the_same_and_the_link_replays_to_the_same_estimate() {
         "nav-daemon replay of link.cap differs from the flight's estimate"
     );
     // The pins replay through both halves again, open loop.
-    let pins = heli_sim::replay::replay_capture(&heli_sim::replay::ReplayOptions {
-        capture: a.join("pins.cap"),
-        out_dir: a.join("pins-replay"),
-        model: ProcessModel::Helicopter,
-    })
+    let pins = heli_sim::replay::replay_capture(&heli_sim::replay::ReplayOptions::new(
+        a.join("pins.cap"),
+        a.join("pins-replay"),
+    ))
     .expect("pin replay");
     assert_eq!(pins.crc_errors, 0);
     assert!(pins.frames_decoded >= 2990, "{pins}");
