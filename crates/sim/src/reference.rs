@@ -371,6 +371,30 @@ mod tests {
     }
 
     #[test]
+    fn the_documented_example_and_errors_are_the_codes() {
+        let doc = include_str!("../../../docs/capture-format.md");
+        let section = &doc[doc.find("## Reference trajectory").expect("section")..];
+        let example = section
+            .split("```text\n")
+            .nth(1)
+            .and_then(|b| b.split("```").next())
+            .expect("example");
+        let r = parse(example).expect("the example reads");
+        assert!(r.has_rates && r.origin.is_some() && r.samples().len() == 1);
+        for text in [
+            format!("{HEADER}\n0,0,0,0,0,0,0,0,0,0\n1,0,0,abc,0,0,0,0,0,0\n"),
+            "t_true_s,x_m\n0,0\n".to_owned(),
+            format!("{HEADER}\n0,0,0,0,0,0,0,0,0\n"),
+        ] {
+            let e = parse(&text).expect_err("malformed");
+            assert!(section.contains(&format!("\n{e}\n")), "{e} not in the doc");
+        }
+        for column in REQUIRED_COLUMNS.iter().chain(RATE_COLUMNS.iter()) {
+            assert!(section.contains(&format!("`{column}`")), "{column}");
+        }
+    }
+
+    #[test]
     fn a_malformed_file_names_the_line_and_the_column() {
         assert_eq!(
             parse(&format!(
