@@ -13,7 +13,7 @@ use std::io::{self, BufWriter, Write};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use heli_capture::{CaptureWriter, Source};
+use heli_capture::{CaptureWriter, LineSettings, Source};
 use heli_protocol::{SensorFrame, StreamDecoder};
 
 use crate::measure::MeasureStats;
@@ -104,7 +104,15 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             .map_err(|e| RunError::Io(p.clone(), e))
     };
     let mut recorder = match &opts.record {
-        Some(p) => Some(CaptureWriter::new(create(p)?).map_err(|e| RunError::Io(p.clone(), e))?),
+        Some(p) => {
+            let mut w = CaptureWriter::new(create(p)?).map_err(|e| RunError::Io(p.clone(), e))?;
+            // The link's speed, both directions, so a replay knows it (capture source 7).
+            for line in [Source::LinkToBoard, Source::LinkToMcu] {
+                w.write_line_settings(0, &LineSettings::uart_8n1(line, opts.baud))
+                    .map_err(|e| RunError::Io(p.clone(), e))?;
+            }
+            Some(w)
+        }
         None => None,
     };
     let mut estimate = opts.estimate.as_ref().map(create).transpose()?;

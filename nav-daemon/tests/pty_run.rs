@@ -123,6 +123,21 @@ fn run_answers_every_frame_over_a_pty_and_its_recording_replays_identically() {
         assert_eq!(c.seq, f.seq);
     }
     assert_eq!(mcu.answers.stats().crc_errors, 0);
+    // The recording opens with the link's speed, both directions (capture source 7).
+    let bytes = std::fs::read(&record).expect("recording");
+    let speeds: Vec<_> = heli_capture::CaptureReader::new(bytes.as_slice())
+        .expect("a capture")
+        .take(2)
+        .map(|r| r.expect("record").line_settings())
+        .collect();
+    assert_eq!(
+        speeds,
+        [
+            heli_capture::Source::LinkToBoard,
+            heli_capture::Source::LinkToMcu
+        ]
+        .map(|l| Some(heli_capture::LineSettings::uart_8n1(l, 230_400)))
+    );
     // The recording holds what the daemon read: replaying it gives the raw stream's estimate.
     let replay = |input: &PathBuf, out: &PathBuf| {
         let status = Command::new(env!("CARGO_BIN_EXE_nav-daemon"))
