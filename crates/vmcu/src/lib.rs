@@ -692,7 +692,8 @@ fn sample_at_other_speed(
         };
         out.push(((edge + 10.0 * uart_bit).round() as u64, character));
         hunt = edge + 9.5 * uart_bit;
-        k = ((hunt - start) / line_bit).ceil() as i64;
+        // Past this edge whatever the rounding.
+        k = (((hunt - start) / line_bit).ceil() as i64).max(k + 1);
     }
     *hunting_from_ns = hunt.round() as u64;
     out
