@@ -88,22 +88,22 @@ enum Command {
         #[arg(long, value_enum)]
         model: Option<Model>,
         /// Link baud rate (default: the capture's, else 230400).
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         baud: Option<u32>,
         /// The IMU line's speed (over the capture's line settings; default 38400).
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         imu_baud: Option<u32>,
         /// The GPS line's speed (over the capture's line settings; default 9600).
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         gps_baud: Option<u32>,
         /// The magnetometer line's speed (over the capture's line settings; default 19200).
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         mag_baud: Option<u32>,
         /// The firmware start-up's IMU speed, when it is not the line's (a misconfigured firmware).
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         firmware_imu_baud: Option<u32>,
         /// The firmware start-up's GPS speed, when it is not the line's (a misconfigured firmware).
-        #[arg(long)]
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         firmware_gps_baud: Option<u32>,
         /// A reference trajectory (the simulator's truth.csv columns, capture time; see
         /// docs/capture-format.md): write truth/gps/baro CSV, report.json and the plots.

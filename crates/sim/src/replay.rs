@@ -524,11 +524,12 @@ pub fn replay_capture(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError
         }
     }
     let fw = |given: Option<u32>, option: &'static str, line: u32| match given {
-        Some(b) if b > 0 => (b, BaudFrom::Option(option)),
-        _ => (line, BaudFrom::Line),
+        Some(0) => Err(ReplayError::Setup(format!("{option}: the speed is 0"))),
+        Some(b) => Ok((b, BaudFrom::Option(option))),
+        None => Ok((line, BaudFrom::Line)),
     };
-    let fw_imu = fw(opts.firmware_bauds.imu, "--firmware-imu-baud", imu.0);
-    let fw_gps = fw(opts.firmware_bauds.gps, "--firmware-gps-baud", gps.0);
+    let fw_imu = fw(opts.firmware_bauds.imu, "--firmware-imu-baud", imu.0)?;
+    let fw_gps = fw(opts.firmware_bauds.gps, "--firmware-gps-baud", gps.0)?;
     let words = records
         .iter()
         .find(|r| r.source == Source::BaroCalibration)
