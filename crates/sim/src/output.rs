@@ -70,6 +70,11 @@ pub fn finish(
             "wmm_errors": h.wmm_errors,
         }),
     );
+    let bauds = crate::sensors::SensorBauds::for_seed(opts.seed);
+    extra.insert(
+        "sensor_bauds".into(),
+        json!({ "imu": bauds.imu, "gps": bauds.gps, "mag": bauds.mag }),
+    );
     extra.insert(
         "frames".into(),
         json!({ "sent": result.frames_sent, "decoded": result.frames_decoded, "crc_errors": result.crc_errors }),
