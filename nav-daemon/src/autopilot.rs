@@ -78,10 +78,7 @@ fn lqr(settings: &Settings) -> Result<Option<LqrAutopilot>, AutopilotError> {
     let controller = HoverController::new(settings.ekf.params, c.weights, c.limits, c.hover_point)?;
     // Within 0.3 m of the ground (NED z ≥ −0.3 with the origin at the take-off point) counts as landed.
     let target_on_ground = c.hover_point.position_ned.z >= -0.3;
-    let mut resume_pwm_us = controller
-        .trim()
-        .controls
-        .to_pwm_us(&settings.ekf.params.pwm_neutral_us);
+    let mut resume_pwm_us = controller.trim().controls.to_pwm_us(&settings.ekf.params);
     resume_pwm_us[heli_model::controls::THROTTLE] = c.limits.throttle_flight_us;
     Ok(Some(LqrAutopilot {
         controller,

@@ -112,7 +112,7 @@ impl NavLoop {
         let n = self.params.pwm_neutral_us;
         let widths: [f64; SERVO_CHANNELS] =
             core::array::from_fn(|k| if pwm[k] == 0 { n[k] } else { f64::from(pwm[k]) });
-        Controls::from_pwm_us(widths, &n)
+        Controls::from_pwm_us(widths, &self.params)
     }
 
     /// Runs the loop on one frame. In steady state (initialised, history full) this allocates and

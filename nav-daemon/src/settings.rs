@@ -108,6 +108,7 @@ fn from_config(cfg: heli_config::DaemonConfig) -> Settings {
         input: [c.r.lat, c.r.lon, c.r.col, c.r.ped],
         ..heli_control::Weights::default()
     };
+    // The fixed commands in the airframe's own trims and senses.
     let limits = heli_control::Limits {
         pwm_min_us: c.pwm.map(|l| f64::from(l.min_us)),
         pwm_max_us: c.pwm.map(|l| f64::from(l.max_us)),
@@ -115,7 +116,8 @@ fn from_config(cfg: heli_config::DaemonConfig) -> Settings {
         max_tilt_rad: c.max_tilt_rad,
         max_position_error_m: c.max_distance_m,
         ..heli_control::Limits::default()
-    };
+    }
+    .for_airframe(&cfg.ekf.params);
     let hover_point = heli_control::HoverPoint {
         position_ned: nalgebra::Vector3::from(c.hover_ned_m),
         yaw_rad: c.hover_yaw_rad,

@@ -195,6 +195,17 @@ fn airframe(cx: Ctx<'_>, a: Option<&raw::RawAirframe>) -> R<Parameters> {
                 cx.number(k, x, num(Range(500.0, 2500.0), unit::US))
             })?
         },
+        pwm_reversed: match &a.pwm_reversed {
+            None => [false; 5],
+            Some(v) => {
+                let key = "airframe.pwm_reversed";
+                let what = "booleans (lat, lon, col, ped, throttle): true where the width moves the other way";
+                cx.array(key, v, what, |k, x| match x {
+                    Value::Boolean(b) => Ok(*b),
+                    other => Err(cx.invalid(k, "true or false", show(other))),
+                })?
+            }
+        },
     };
     // The model's own check, as a backstop (every key above is already checked more tightly).
     p.validate().map_err(|e| {

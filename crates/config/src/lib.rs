@@ -21,6 +21,7 @@ mod check;
 mod convert;
 mod error;
 mod raw;
+pub mod write;
 
 use std::path::{Path, PathBuf};
 

@@ -70,6 +70,7 @@ pub(crate) struct RawAirframe {
     pub tau_torque_s: Leaf,
     pub tau_ground_s: Leaf,
     pub pwm_neutral_us: Leaf,
+    pub pwm_reversed: Leaf,
 }
 
 /// `[imu]`.

@@ -123,6 +123,7 @@ fn shipped_airframe_equals_paper_airframe() {
         tau_torque,
         tau_ground,
         pwm_neutral_us,
+        pwm_reversed,
     } = cfg.ekf.params;
     assert_eq!(g, want.g, "g");
     assert_eq!(mass, want.mass, "mass");
@@ -156,6 +157,7 @@ fn shipped_airframe_equals_paper_airframe() {
     assert_eq!(tau_torque, want.tau_torque, "tau_torque");
     assert_eq!(tau_ground, want.tau_ground, "tau_ground");
     assert_eq!(pwm_neutral_us, want.pwm_neutral_us, "pwm_neutral_us");
+    assert_eq!(pwm_reversed, want.pwm_reversed, "pwm_reversed");
     assert_eq!(cfg.ekf.params, want);
     // The paper's own figures, spelled out.
     assert_eq!(

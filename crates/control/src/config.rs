@@ -183,6 +183,20 @@ impl Default for Limits {
 }
 
 impl Limits {
+    /// These limits with the fixed commands (on the ground, the flight throttle) carried over to
+    /// `airframe`'s trims and senses: the defaults are the paper airframe's widths (collective
+    /// 100 µs above its neutral, throttle at idle, 700 µs above it in flight), kept as controls.
+    pub fn for_airframe(self, airframe: &heli_model::Parameters) -> Self {
+        use heli_model::controls::THROTTLE;
+        let paper = heli_model::Parameters::paper_airframe();
+        let carry = |k: usize, w: f64| airframe.pwm_of_delta(k, paper.delta_of_pwm(k, w));
+        Self {
+            ground_pwm_us: core::array::from_fn(|k| carry(k, self.ground_pwm_us[k])),
+            throttle_flight_us: carry(THROTTLE, self.throttle_flight_us),
+            ..self
+        }
+    }
+
     /// Checks that every value is finite, 0 ≤ min < max ≤ 65535, rates and envelopes > 0, and
     /// the fixed commands lie within [min, max].
     pub fn validate(&self) -> Result<(), &'static str> {

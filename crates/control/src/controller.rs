@@ -381,7 +381,7 @@ impl HoverController {
             t.delta_ped,
             t.delta_ped,
         ];
-        let mut last_pwm = trim.controls.to_pwm_us(&params.pwm_neutral_us);
+        let mut last_pwm = trim.controls.to_pwm_us(&params);
         last_pwm[THROTTLE] = limits.throttle_flight_us;
         for (k, v) in last_pwm.iter_mut().enumerate() {
             *v = v.clamp(limits.pwm_min_us[k], limits.pwm_max_us[k]);
@@ -459,20 +459,20 @@ impl HoverController {
                 self.last_pwm[k] = v.clamp(self.limits.pwm_min_us[k], self.limits.pwm_max_us[k]);
             }
         }
-        let n = &self.params.pwm_neutral_us;
+        let p = &self.params;
         for (i, ch) in INPUT_CHANNELS.iter().enumerate() {
-            self.actuator[i] = self.last_pwm[*ch] - n[*ch];
+            self.actuator[i] = p.delta_of_pwm(*ch, self.last_pwm[*ch]);
         }
-        self.actuator[4] = self.last_pwm[PED] - n[PED];
+        self.actuator[4] = p.delta_of_pwm(PED, self.last_pwm[PED]);
     }
 
     /// Advances the actuator states by `dt_s` with the last output held (the exact solution of
     /// the first-order lags of [`ActuatorModel`]; states the model lacks follow the output).
     fn propagate_actuators(&mut self, dt_s: f64) {
-        let n = &self.params.pwm_neutral_us;
+        let p = &self.params;
         let u: [f64; N_INPUTS] = core::array::from_fn(|i| {
             let ch = INPUT_CHANNELS[i];
-            self.last_pwm[ch] - n[ch]
+            p.delta_of_pwm(ch, self.last_pwm[ch])
         });
         let m = self.design.actuators;
         let lag = |x: f64, target: f64, rate: f64| target + (x - target) * (-rate * dt_s).exp();
@@ -575,10 +575,10 @@ impl HoverController {
             x[reduced::SERVO_LAT + k] = self.actuator[k] - trim_k;
         }
         let du = self.gain * x;
-        let trim_pwm = self.trim.controls.to_pwm_us(&self.params.pwm_neutral_us);
-        let mut target = trim_pwm;
+        let mut target = self.trim.controls.to_pwm_us(&self.params);
+        let trim_delta = self.trim.controls.to_array();
         for (i, ch) in INPUT_CHANNELS.iter().enumerate() {
-            target[*ch] = trim_pwm[*ch] - du[i];
+            target[*ch] = self.params.pwm_of_delta(*ch, trim_delta[*ch] - du[i]);
         }
         target[THROTTLE] = self.limits.throttle_flight_us;
         if !target.iter().all(|v| v.is_finite()) {
@@ -646,8 +646,7 @@ impl HoverController {
             pwm[k] = v;
         }
         self.last_pwm = pwm;
-        let neutral = &self.params.pwm_neutral_us;
-        let controls = Controls::from_array(core::array::from_fn(|k| pwm[k] - neutral[k]));
+        let controls = Controls::from_pwm_us(pwm, &self.params);
         // In [0, 65535] by Limits::validate, so the cast is exact after rounding.
         let pwm_us = core::array::from_fn(|k| pwm[k].round() as u16);
         ControlOutput::Command { controls, pwm_us }

@@ -1,7 +1,12 @@
 //! Controls U and their mapping from the MCU's captured PWM widths.
 //!
-//! The model's controls are **PWM offsets in µs**: `δ = pwm_us − neutral_us`, per channel, with
-//! the neutral widths in [`crate::Parameters::pwm_neutral_us`]. This is the unit of the paper's
+//! The model's controls are **PWM offsets in µs**: `δ = s·(pwm_us − neutral_us)`, per channel, with
+//! the neutral widths (the trims) in [`crate::Parameters::pwm_neutral_us`] and s = −1 on a channel
+//! whose servo is mounted the other way round ([`crate::Parameters::pwm_reversed`], PX4's
+//! `PWM_MAIN_REVn`, ArduPilot's `SERVOn_REVERSED`): the model's δ always has the paper's sense
+//! (positive δ_lat rolls right, positive δ_col climbs …), whatever the wiring. The MCU passes the
+//! pilot's widths to the servos unchanged, so one convention serves the pilot's inputs and the
+//! servo outputs alike. This is the unit of the paper's
 //! identified constants (Col_s = 610, Col_GE = 180 are "controls in the MCU's PWM units", §5.2.3),
 //! so those constants enter the equations unchanged. Channel order follows
 //! `heli_protocol::PwmChannel` (lat, lon, col, ped, throttle).
@@ -43,20 +48,16 @@ pub struct Controls {
 
 impl Controls {
     /// Model controls from captured PWM widths \[µs\] in channel order (lat, lon, col, ped,
-    /// throttle): `δ_k = pwm_us[k] − neutral_us[k]`.
-    pub fn from_pwm_us(pwm_us: [f64; N_CONTROLS], neutral_us: &[f64; N_CONTROLS]) -> Self {
-        Self::from_array([
-            pwm_us[LAT] - neutral_us[LAT],
-            pwm_us[LON] - neutral_us[LON],
-            pwm_us[COL] - neutral_us[COL],
-            pwm_us[PED] - neutral_us[PED],
-            pwm_us[THROTTLE] - neutral_us[THROTTLE],
-        ])
+    /// throttle): `δ_k = s_k·(pwm_us[k] − neutral_us[k])` with the airframe's conventions.
+    pub fn from_pwm_us(pwm_us: [f64; N_CONTROLS], airframe: &crate::Parameters) -> Self {
+        Self::from_array(core::array::from_fn(|k| {
+            airframe.delta_of_pwm(k, pwm_us[k])
+        }))
     }
     /// The PWM widths \[µs\] that produce these controls (inverse of [`Controls::from_pwm_us`]).
-    pub fn to_pwm_us(&self, neutral_us: &[f64; N_CONTROLS]) -> [f64; N_CONTROLS] {
+    pub fn to_pwm_us(&self, airframe: &crate::Parameters) -> [f64; N_CONTROLS] {
         let d = self.to_array();
-        core::array::from_fn(|k| d[k] + neutral_us[k])
+        core::array::from_fn(|k| airframe.pwm_of_delta(k, d[k]))
     }
     /// As an array in channel order.
     pub fn to_array(&self) -> [f64; N_CONTROLS] {
@@ -132,8 +133,9 @@ mod tests {
 
     #[test]
     fn pwm_mapping_round_trips() {
-        let neutral = [1500.0, 1500.0, 900.0, 1500.0, 1100.0];
-        let c = Controls::from_pwm_us([1520.0, 1480.0, 1510.0, 1600.0, 1900.0], &neutral);
+        let mut p = crate::Parameters::paper_airframe();
+        p.pwm_neutral_us = [1500.0, 1500.0, 900.0, 1500.0, 1100.0];
+        let c = Controls::from_pwm_us([1520.0, 1480.0, 1510.0, 1600.0, 1900.0], &p);
         // δ = pwm − neutral: 1510 − 900 = 610 = Col_s (hover collective of the paper).
         assert_eq!(
             c,
@@ -145,11 +147,13 @@ mod tests {
                 throttle: 800.0
             }
         );
-        assert_eq!(
-            c.to_pwm_us(&neutral),
-            [1520.0, 1480.0, 1510.0, 1600.0, 1900.0]
-        );
+        assert_eq!(c.to_pwm_us(&p), [1520.0, 1480.0, 1510.0, 1600.0, 1900.0]);
         assert_eq!(Controls::from_vector(&c.to_vector()), c);
+        // A reversed pedal: the same δ is the width mirrored about the neutral.
+        p.pwm_reversed[PED] = true;
+        let r = Controls::from_pwm_us([1520.0, 1480.0, 1510.0, 1400.0, 1900.0], &p);
+        assert_eq!(r, c);
+        assert_eq!(r.to_pwm_us(&p), [1520.0, 1480.0, 1510.0, 1400.0, 1900.0]);
     }
 
     #[test]

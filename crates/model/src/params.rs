@@ -104,6 +104,10 @@ pub struct Parameters {
     /// Assumed [1500, 1500, 900, 1500, 1100]: 900 for the collective puts the paper's Col_s = 610
     /// at 1510 µs, mid-stick; *to identify* (the paper does not give its zero).
     pub pwm_neutral_us: [f64; N_CONTROLS],
+    /// Channels whose width moves the other way (a servo mounted mirrored, a reversed pedal):
+    /// δ = −(pwm − neutral) there (PX4 `PWM_MAIN_REVn`, ArduPilot `SERVOn_REVERSED`). Paper
+    /// airframe: none.
+    pub pwm_reversed: [bool; N_CONTROLS],
 }
 
 /// A parameter set that cannot be used (see [`Parameters::validate`]).
@@ -176,7 +180,28 @@ impl Parameters {
             tau_torque: 1.0,
             tau_ground: 0.1,
             pwm_neutral_us: [1500.0, 1500.0, 900.0, 1500.0, 1100.0],
+            pwm_reversed: [false; N_CONTROLS],
         }
+    }
+
+    /// +1, or −1 on a reversed channel.
+    fn pwm_sign(&self, k: usize) -> f64 {
+        match self.pwm_reversed.get(k) {
+            Some(true) => -1.0,
+            _ => 1.0,
+        }
+    }
+
+    /// The control δ of channel `k` (µs offset, the model's sense) for a width \[µs\].
+    pub fn delta_of_pwm(&self, k: usize, pwm_us: f64) -> f64 {
+        let neutral = self.pwm_neutral_us.get(k).copied().unwrap_or(0.0);
+        self.pwm_sign(k) * (pwm_us - neutral)
+    }
+
+    /// The width \[µs\] of channel `k` for a control δ (inverse of [`Self::delta_of_pwm`]).
+    pub fn pwm_of_delta(&self, k: usize, delta: f64) -> f64 {
+        let neutral = self.pwm_neutral_us.get(k).copied().unwrap_or(0.0);
+        neutral + self.pwm_sign(k) * delta
     }
 
     /// The flapping cross-coupling gain (8/(γω²))·(k_β/I_β) of Eq. (2) [–] ("AB" in §5.2.5).

@@ -207,6 +207,7 @@ pub fn compare(
                 config: None,
                 peer_px4: opts.peer_px4 && model == ProcessModel::Helicopter,
                 world: None,
+                airframe: None,
             };
             let result =
                 fly(&flight, |_| {}).map_err(|e| CompareError::Flight(s, m, e.to_string()))?;

@@ -49,6 +49,9 @@ pub struct FlightOptions {
     /// The flight's world (site, date, field, heading on the skids); `None`: the seed's
     /// ([`crate::world::World::draw`]).
     pub world: Option<crate::world::World>,
+    /// The flown airframe (its nominal parameters and conventions: the truth perturbs them);
+    /// `None`: the seed's ([`crate::airframe::Airframe::draw`]).
+    pub airframe: Option<crate::airframe::Airframe>,
 }
 
 /// Timing statistics of a flight.
@@ -82,6 +85,8 @@ pub struct FlightResult {
     pub measure_stats: nav_daemon::measure::MeasureStats,
     /// The flight's world (site, date, field, heading on the skids).
     pub world: crate::world::World,
+    /// The flown airframe.
+    pub airframe: crate::airframe::Airframe,
     /// How the filter found its heading.
     pub heading: heli_ekf::filter::HeadingStatus,
 }
@@ -180,29 +185,6 @@ impl Outputs {
 /// `link.cap`).
 pub const DAEMON_CONFIG: &str = "daemon.toml";
 
-/// `base` (a configuration file's text) with its `[magnetometer]` section replaced by `cal`.
-pub fn with_mag_calibration(base: &str, cal: &heli_config::MagCalibration) -> String {
-    let mut out = String::new();
-    let mut skipping = false;
-    for line in base.lines() {
-        let header = line.trim_start().starts_with('[');
-        if header {
-            skipping = line.trim() == "[magnetometer]";
-        }
-        if !skipping {
-            out.push_str(line);
-            out.push('\n');
-        }
-    }
-    let b = cal.hard_iron_t * 1e6;
-    let s = &cal.soft_iron;
-    out.push_str(&format!(
-        "\n[magnetometer]\n# The simulated installation's calibration (heli-sim).\nhard_iron_ut = [{:?}, {:?}, {:?}]\nsoft_iron = [[{:?}, {:?}, {:?}], [{:?}, {:?}, {:?}], [{:?}, {:?}, {:?}]]\n",
-        b.x, b.y, b.z, s[(0, 0)], s[(0, 1)], s[(0, 2)], s[(1, 0)], s[(1, 1)], s[(1, 2)], s[(2, 0)], s[(2, 1)], s[(2, 2)]
-    ));
-    out
-}
-
 /// Flies the scenario.
 pub fn fly(
     opts: &FlightOptions,
@@ -211,21 +193,33 @@ pub fn fly(
     let world = opts
         .world
         .unwrap_or_else(|| crate::world::World::draw(opts.seed));
-    let setup = opts.scenario.setup_in(opts.seed, world);
-    let mut settings = nav_daemon::settings::load(opts.config.as_deref(), Some(opts.model))
-        .map_err(|e| FlightError::Setup(e.to_string()))?;
-    // The simulated user calibrated this installation's magnetometer (the configuration's own
-    // calibration is another helicopter's), and the configuration as flown goes with the flight's
-    // recordings, so that they replay to the same estimate.
-    settings.measure.mag_calibration = setup.mag_calibration;
+    let airframe = opts
+        .airframe
+        .unwrap_or_else(|| crate::airframe::Airframe::draw(opts.seed));
+    let setup = opts.scenario.setup_in(opts.seed, world, airframe);
+    // The daemon's configuration as flown, written beside the recordings (so that they replay to
+    // the same estimate) and loaded from there: the given file, or the shipped one with the flown
+    // airframe's nominal parameters and conventions (what its owner configures), and in both the
+    // magnetometer calibration the simulated user flew for this installation.
     let base = match &opts.config {
         None => nav_daemon::settings::shipped_text().to_owned(),
         Some(p) => std::fs::read_to_string(p).map_err(|e| FlightError::Io(p.clone(), e))?,
     };
+    use heli_config::write::{airframe_section, magnetometer_section, replace_section};
+    let text = match &opts.config {
+        None => replace_section(&base, "airframe", &airframe_section(&airframe.nominal)),
+        Some(_) => base,
+    };
+    let text = replace_section(
+        &text,
+        "magnetometer",
+        &magnetometer_section(&setup.mag_calibration),
+    );
     std::fs::create_dir_all(&opts.out_dir).map_err(|e| FlightError::Io(opts.out_dir.clone(), e))?;
     let flown = opts.out_dir.join(DAEMON_CONFIG);
-    std::fs::write(&flown, with_mag_calibration(&base, &setup.mag_calibration))
-        .map_err(|e| FlightError::Io(flown.clone(), e))?;
+    std::fs::write(&flown, text).map_err(|e| FlightError::Io(flown.clone(), e))?;
+    let settings = nav_daemon::settings::load(Some(&flown), Some(opts.model))
+        .map_err(|e| FlightError::Setup(e.to_string()))?;
     // The daemon hovers at its configured point; a piloted scenario has none.
     let hover_point = setup
         .hover_point
@@ -532,6 +526,7 @@ pub fn fly(
         hover_point,
         files,
         world: setup.world,
+        airframe: setup.airframe,
         heading: *nav.filter().heading_status(),
     })
 }

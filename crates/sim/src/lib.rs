@@ -8,6 +8,7 @@
 //!   the pilot's PWM, each emitting the vendor's real byte stream as [`Chunk`]s stamped with the true
 //!   time of their first byte ([`Sensors::poll`]), with failure injections.
 //! * [`wind`]: mean wind, Dryden turbulence (MIL-F-8785C low altitude) and fuselage drag.
+//! * [`airframe`]: the flown airframe, from a family of classes with varied channel conventions.
 //! * [`world`]: the site, date, true magnetic field and heading on the skids, drawn from the seed.
 //! * [`rng`]: the seeded generator (xoshiro256**, Box-Muller) and Gauss-Markov processes. Everything
 //!   is deterministic for a seed.
@@ -18,6 +19,7 @@
 //! See `docs/simulation.md` for every model and parameter.
 #![deny(missing_docs)]
 
+pub mod airframe;
 pub mod compare;
 pub mod flight;
 pub mod output;
@@ -31,6 +33,7 @@ pub mod truth;
 pub mod wind;
 pub mod world;
 
+pub use airframe::{Airframe, AirframeClass};
 pub use sensors::{Chunk, ChunkSource, Sensors, SensorsConfig, Window};
 pub use truth::{Initial, Tolerances, Truth, TruthConfig, TruthError};
 pub use wind::WindConfig;

@@ -58,6 +58,10 @@ enum Command {
         /// The heading on the skids, degrees from true north (default: the world's).
         #[arg(long)]
         heading_deg: Option<f64>,
+        /// Fly this configuration file's [airframe] (its nominal parameters and conventions; the
+        /// truth perturbs them as usual) instead of the one the seed draws from the family.
+        #[arg(long)]
+        airframe: Option<PathBuf>,
     },
     /// Fly every scenario with both process models (and PX4 EKF2 beside them with --peer-px4) and
     /// write one markdown table per scenario to OUT/compare.md (the tables of docs/simulation.md).
@@ -148,7 +152,18 @@ fn main() -> ExitCode {
             peer_px4,
             paper_world,
             heading_deg,
+            airframe,
         } => {
+            let airframe = match airframe {
+                None => None,
+                Some(path) => match heli_config::load(&path) {
+                    Ok(cfg) => Some(heli_sim::Airframe::file(cfg.ekf.params)),
+                    Err(e) => {
+                        eprintln!("heli-sim: --airframe: {e}");
+                        return ExitCode::FAILURE;
+                    }
+                },
+            };
             let mut world = match paper_world {
                 true => heli_sim::World::paper(),
                 false => heli_sim::World::draw(seed),
@@ -180,6 +195,7 @@ fn main() -> ExitCode {
                 config,
                 peer_px4,
                 world: Some(world),
+                airframe,
             };
             let result: Result<FlightResult, _> = fly(&opts, |t| progress_bar(t, duration_s));
             eprintln!();

@@ -70,6 +70,19 @@ pub fn finish(
             "wmm_errors": h.wmm_errors,
         }),
     );
+    let a = &result.airframe;
+    extra.insert(
+        "airframe".into(),
+        json!({
+            "class": a.class.name(),
+            "mass_kg": number(a.nominal.mass),
+            "inertia_diag_kgm2": [number(a.nominal.inertia[(0, 0)]), number(a.nominal.inertia[(1, 1)]), number(a.nominal.inertia[(2, 2)])],
+            "omega_radps": number(a.nominal.omega),
+            "col_s_us": number(a.nominal.col_s),
+            "pwm_neutral_us": a.nominal.pwm_neutral_us.map(number),
+            "pwm_reversed": a.nominal.pwm_reversed,
+        }),
+    );
     let bauds = crate::sensors::SensorBauds::for_seed(opts.seed);
     extra.insert(
         "sensor_bauds".into(),

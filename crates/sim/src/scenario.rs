@@ -28,6 +28,7 @@ use heli_model::state::State23;
 use heli_model::Parameters;
 use nalgebra::Vector3;
 
+use crate::airframe::Airframe;
 use crate::sensors::discrete::Pilot;
 use crate::sensors::{
     BaroFailure, BaroFailureMode, GpsThinning, GyroFailure, GyroFailureMode, SensorsConfig, Window,
@@ -64,6 +65,8 @@ pub struct Setup {
     pub hover_point: Option<[f64; 3]>,
     /// Where, when and facing which way the flight starts.
     pub world: World,
+    /// The flown airframe (the truth's nominal).
+    pub airframe: Airframe,
     /// The magnetometer calibration the simulated user flew before this flight and put in the
     /// daemon's configuration: the true hard iron within a calibration's residual
     /// ([`MAG_CALIBRATION_RESIDUAL_UT`]).
@@ -126,15 +129,18 @@ impl Scenario {
         }
     }
 
-    /// The truth, sensors and pilot of this scenario, in the world of the seed ([`World::draw`]).
+    /// The truth, sensors and pilot of this scenario, in the world of the seed ([`World::draw`])
+    /// with the seed's airframe ([`Airframe::draw`]).
     pub fn setup(self, seed: u64) -> Setup {
-        self.setup_in(seed, World::draw(seed))
+        self.setup_in(seed, World::draw(seed), Airframe::draw(seed))
     }
 
-    /// The truth, sensors and pilot of this scenario in `world`.
-    pub fn setup_in(self, seed: u64, world: World) -> Setup {
+    /// The truth, sensors and pilot of this scenario in `world`, flying `airframe`.
+    pub fn setup_in(self, seed: u64, world: World, airframe: Airframe) -> Setup {
+        let nominal = airframe.nominal;
         let truth = TruthConfig {
             seed,
+            nominal,
             initial: Initial::OnGround {
                 north_east_m: [0.0, 0.0],
                 yaw_rad: world.heading_rad,
@@ -162,10 +168,11 @@ impl Scenario {
         let pilot_flies = |sensors: SensorsConfig, path: Path| Setup {
             truth,
             sensors,
-            pilot: SkilledPilot::new(path, world.heading_rad)
+            pilot: SkilledPilot::new(path, world.heading_rad, &nominal)
                 .map(|p| Box::new(p) as Box<dyn Pilot>),
             hover_point: None,
             world,
+            airframe,
             mag_calibration,
         };
         match self {
@@ -173,11 +180,12 @@ impl Scenario {
                 truth,
                 sensors,
                 pilot: Some(Box::new(ConstantPilot {
-                    widths: trim_widths(MODE_AUTONOMOUS_US),
+                    widths: trim_widths(&nominal, MODE_AUTONOMOUS_US),
                     engage_s: ENGAGE_S,
                 })),
                 hover_point: Some(hover),
                 world,
+                airframe,
                 mag_calibration,
             },
             Scenario::GpsDegraded => {
@@ -238,8 +246,8 @@ impl Pilot for ConstantPilot {
     }
 }
 
-fn trim_widths(mode_us: u16) -> [u16; 6] {
-    let n = Parameters::paper_airframe().pwm_neutral_us;
+fn trim_widths(airframe: &Parameters, mode_us: u16) -> [u16; 6] {
+    let n = airframe.pwm_neutral_us;
     [
         n[0] as u16,
         n[1] as u16,
@@ -342,7 +350,7 @@ pub struct SkilledPilot {
 }
 
 impl SkilledPilot {
-    fn new(path: Path, heading_rad: f64) -> Option<Self> {
+    fn new(path: Path, heading_rad: f64, airframe: &Parameters) -> Option<Self> {
         let hover = Vector3::new(0.0, 0.0, -3.0);
         // A pilot has no sanity gate: the envelope is wide open.
         let limits = Limits {
@@ -351,9 +359,10 @@ impl SkilledPilot {
             max_tilt_rad: 1.4,
             max_rate_rad_s: 20.0,
             ..Limits::default()
-        };
+        }
+        .for_airframe(airframe);
         let controller = HoverController::new(
-            Parameters::paper_airframe(),
+            *airframe,
             Weights::default(),
             limits,
             HoverPoint {
@@ -368,7 +377,7 @@ impl SkilledPilot {
             path,
             heading: nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), heading_rad),
             last_t_s: None,
-            last: trim_widths(MODE_MANUAL_US),
+            last: trim_widths(airframe, MODE_MANUAL_US),
         })
     }
 }

@@ -300,7 +300,7 @@ impl Truth {
         // The hover trim out of ground effect also validates the parameters.
         let hover = trim::hover_trim(&p, Vector3::new(0.0, 0.0, p.z_ground - 20.0), 0.0)
             .map_err(TruthError::Trim)?;
-        let trim_pwm = hover.controls.to_pwm_us(&p.pwm_neutral_us);
+        let trim_pwm = hover.controls.to_pwm_us(&p);
         let neutral = p.pwm_neutral_us;
         let (x, on_ground, widths, gyro_filtered) = match config.initial {
             Initial::OnGround {
@@ -320,14 +320,14 @@ impl Truth {
             } => {
                 let h = trim::hover_trim(&p, Vector3::from(position_ned), yaw_rad)
                     .map_err(TruthError::Trim)?;
-                let w = h.controls.to_pwm_us(&neutral);
+                let w = h.controls.to_pwm_us(&p);
                 (h.state, false, w, h.controls.delta_ped)
             }
         };
         let servos = widths.map(|w| Servo::new(config.servo, w));
         let mut gyro = TailGyro::new(config.tail_gyro_cutoff_hz, config.tail_gyro_rate_gain);
         gyro.filtered = gyro_filtered;
-        let controls = Controls::from_pwm_us(widths, &neutral);
+        let controls = Controls::from_pwm_us(widths, &p);
         let mut t = Self {
             config,
             p,
@@ -363,15 +363,14 @@ impl Truth {
 
     fn substep(&mut self, h: f64, cmd: &[f64; 5]) {
         use heli_model::controls::{COL, LAT, LON, PED, THROTTLE};
-        let neutral = self.p.pwm_neutral_us;
         let mut actual = [0.0; 5];
         for k in [LAT, LON, COL, THROTTLE] {
             actual[k] = self.servos[k].step(cmd[k], h);
         }
-        let order = cmd[PED] - neutral[PED];
+        let order = self.p.delta_of_pwm(PED, cmd[PED]);
         let gyro_out = self.gyro.step(order, self.x.0[state::R], h);
-        actual[PED] = self.servos[PED].step(neutral[PED] + gyro_out, h);
-        self.controls = Controls::from_pwm_us(actual, &neutral);
+        actual[PED] = self.servos[PED].step(self.p.pwm_of_delta(PED, gyro_out), h);
+        self.controls = Controls::from_pwm_us(actual, &self.p);
 
         // Wind → drag force and torque, held in the unknown-input states.
         let height = self.height_above_ground();

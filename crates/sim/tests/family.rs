@@ -55,6 +55,7 @@ fn fly_seed(scenario: Scenario, model: ProcessModel, duration_s: f64, seed: u64)
         config: None,
         peer_px4: false,
         world: None,
+        airframe: None,
     };
     let result = fly(&opts, |_| {}).expect("flight");
     let options = MetricsOptions::default();

@@ -24,6 +24,7 @@ fn hover(dir: &Path, seed: u64) -> (heli_sim::flight::FlightResult, FlightOption
         config: None,
         peer_px4: false,
         world: None,
+        airframe: None,
     };
     let result = fly(&opts, |_| {}).expect("the flight runs");
     (result, opts)

@@ -38,9 +38,11 @@ fn run_seed(
         progress_every_s: 10.0,
         config: None,
         peer_px4: false,
-        // The paper's figures are asserted on the paper's flights: Paris, facing north. The same
-        // flights across the seeds' worlds are the family tests' (tests/family.rs).
+        // The paper's figures are asserted on the paper's flights: its airframe, in Paris, facing
+        // north. The same flights across the seeds' worlds and airframes are the family tests'
+        // (tests/family.rs).
         world: Some(heli_sim::World::paper()),
+        airframe: Some(heli_sim::Airframe::paper()),
     };
     let result = fly(&opts, |_| {}).expect("flight");
     assert_eq!(result.crc_errors, 0);
@@ -200,7 +202,7 @@ fn the_autonomous_hover_stays_in_the_papers_cylinder() {
             seed,
         );
         let set_point = Scenario::Hover
-            .setup_in(seed, heli_sim::World::paper())
+            .setup_in(seed, heli_sim::World::paper(), heli_sim::Airframe::paper())
             .hover_point
             .expect("hover point");
         let nav = nav_hover(&dir, set_point);

@@ -17,6 +17,7 @@ fn options(name: &str) -> FlightOptions {
         config: None,
         peer_px4: true,
         world: None,
+        airframe: None,
     }
 }
 

@@ -27,6 +27,7 @@ fn flight(name: &str, seed: u64) -> (FlightOptions, heli_sim::flight::FlightResu
         config: None,
         peer_px4: false,
         world: None,
+        airframe: None,
     };
     let result = fly(&opts, |_| {}).expect("the flight runs");
     (opts, result)
