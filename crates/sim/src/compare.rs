@@ -21,8 +21,9 @@ use crate::scenario::Scenario;
 pub struct CompareOptions {
     /// The scenarios, in table order.
     pub scenarios: Vec<Scenario>,
-    /// Seed of every flight.
-    pub seed: u64,
+    /// The seeds: one gives the per-flight tables; several, the family tables (mean and worst
+    /// seed of each metric over the seeds' worlds and airframes).
+    pub seeds: Vec<u64>,
     /// Link baud rate.
     pub baud: u32,
     /// Each scenario flies its default duration times this.
@@ -185,6 +186,170 @@ pub fn scenario_table(scenario: Scenario, helicopter: &Value, kinematic: &Value)
     t
 }
 
+/// The family rows: label, unit, path in report.json (`peer_px4.estimation_error` has the same
+/// `estimation_error` keys), whether PX4 EKF2 has it, whether larger is worse.
+const FAMILY_ROWS: [(&str, &str, &str, bool, bool); 14] = [
+    (
+        "position, horizontal RMS",
+        "m",
+        "estimation_error.pos_h_rms_m",
+        true,
+        true,
+    ),
+    (
+        "position, vertical RMS",
+        "m",
+        "estimation_error.pos_v_rms_m",
+        true,
+        true,
+    ),
+    (
+        "velocity, horizontal RMS",
+        "m/s",
+        "estimation_error.vel_h_rms_mps",
+        true,
+        true,
+    ),
+    ("roll RMS", "°", "estimation_error.roll_rms_deg", true, true),
+    (
+        "pitch RMS",
+        "°",
+        "estimation_error.pitch_rms_deg",
+        true,
+        true,
+    ),
+    ("yaw RMS", "°", "estimation_error.yaw_rms_deg", true, true),
+    (
+        "altitude error std",
+        "m",
+        "estimation_error.alt_std_m",
+        true,
+        true,
+    ),
+    (
+        "raw GPS, horizontal RMS",
+        "m",
+        "gps_raw_error.pos_h_rms_m",
+        false,
+        true,
+    ),
+    (
+        "hover: max horizontal deviation",
+        "m",
+        "hover.max_h_dev_m",
+        false,
+        true,
+    ),
+    (
+        "inside 2σ: position, horizontal",
+        "%",
+        "coverage_2sigma.pos_h",
+        false,
+        false,
+    ),
+    (
+        "inside 2σ: position, vertical",
+        "%",
+        "coverage_2sigma.pos_v",
+        false,
+        false,
+    ),
+    (
+        "inside 2σ: velocity, horizontal",
+        "%",
+        "coverage_2sigma.vel_h",
+        false,
+        false,
+    ),
+    ("inside 2σ: tilt", "%", "coverage_2sigma.tilt", false, false),
+    (
+        "inside 2σ: heading",
+        "%",
+        "coverage_2sigma.heading",
+        false,
+        false,
+    ),
+];
+
+/// "mean / worst (seed)" of one metric over the seeds' reports; `None` without a number.
+fn family_cell(values: &[(u64, f64)], larger_is_worse: bool, percent: bool) -> String {
+    let v: Vec<(u64, f64)> = values
+        .iter()
+        .copied()
+        .filter(|(_, x)| x.is_finite())
+        .collect();
+    if v.is_empty() {
+        return "n/a".into();
+    }
+    let mean = v.iter().map(|(_, x)| x).sum::<f64>() / v.len() as f64;
+    let worst = v.iter().copied().fold(v[0], |w, c| {
+        let worse = if larger_is_worse {
+            c.1 > w.1
+        } else {
+            c.1 < w.1
+        };
+        if worse {
+            c
+        } else {
+            w
+        }
+    });
+    let k = if percent { 100.0 } else { 1.0 };
+    format!("{:.2} / {:.2} ({})", mean * k, worst.1 * k, worst.0)
+}
+
+/// One scenario's family table: each metric's mean and worst seed over `seeds`, for the
+/// helicopter model, the kinematic model and (if in the reports) PX4 EKF2.
+pub fn family_table(
+    scenario: Scenario,
+    seeds: &[u64],
+    helicopter: &[Value],
+    kinematic: &[Value],
+) -> String {
+    let peer = helicopter.iter().all(|r| r.get("peer_px4").is_some()) && !helicopter.is_empty();
+    let duration = helicopter
+        .first()
+        .map_or("n/a".into(), |r| cell(&r["duration_s"]));
+    let mut t = format!(
+        "#### {} ({} s, seeds {}–{}: mean / worst (seed))\n\n| metric | helicopter model | kinematic model |{}\n|---|---:|---:|{}\n",
+        scenario.name(),
+        duration.trim_end_matches(".00"),
+        seeds.first().unwrap_or(&0),
+        seeds.last().unwrap_or(&0),
+        if peer { " PX4 EKF2 |" } else { "" },
+        if peer { "---:|" } else { "" },
+    );
+    let column = |reports: &[Value], path: &str| -> Vec<(u64, f64)> {
+        seeds
+            .iter()
+            .zip(reports)
+            .map(|(s, r)| (*s, at(r, path).as_f64().unwrap_or(f64::NAN)))
+            .collect()
+    };
+    for (label, unit, path, px4, worse_up) in FAMILY_ROWS {
+        let percent = unit == "%";
+        let _ = write!(
+            t,
+            "| {label}, {unit} | {} | {} |",
+            family_cell(&column(helicopter, path), worse_up, percent),
+            family_cell(&column(kinematic, path), worse_up, percent)
+        );
+        if peer {
+            let v = match (px4, path.strip_prefix("estimation_error.")) {
+                (true, Some(key)) => family_cell(
+                    &column(helicopter, &format!("peer_px4.estimation_error.{key}")),
+                    worse_up,
+                    percent,
+                ),
+                _ => "—".into(),
+            };
+            let _ = write!(t, " {v} |");
+        }
+        t.push('\n');
+    }
+    t
+}
+
 /// Flies everything and writes `compare.md`; returns its text. `progress` hears of each flight.
 pub fn compare(
     opts: &CompareOptions,
@@ -192,30 +357,43 @@ pub fn compare(
 ) -> Result<String, CompareError> {
     let mut md = String::new();
     for &scenario in &opts.scenarios {
-        let mut reports = Vec::new();
-        for model in [ProcessModel::Helicopter, ProcessModel::Kinematic] {
-            let (s, m) = (scenario.name(), model_name(model));
-            progress(&format!("{s}, {m} model"));
-            let flight = FlightOptions {
-                scenario,
-                duration_s: scenario.default_duration_s() * opts.duration_scale,
-                seed: opts.seed,
-                baud: opts.baud,
-                model,
-                out_dir: opts.out_dir.join(s).join(m),
-                progress_every_s: f64::INFINITY,
-                config: None,
-                peer_px4: opts.peer_px4 && model == ProcessModel::Helicopter,
-                world: None,
-                airframe: None,
-            };
-            let result =
-                fly(&flight, |_| {}).map_err(|e| CompareError::Flight(s, m, e.to_string()))?;
-            crate::output::finish(&flight, &result)
-                .map_err(|e| CompareError::Flight(s, m, e.to_string()))?;
-            reports.push(read_report(&flight.out_dir)?);
+        let mut reports = [Vec::new(), Vec::new()];
+        for (j, model) in [ProcessModel::Helicopter, ProcessModel::Kinematic]
+            .into_iter()
+            .enumerate()
+        {
+            for &seed in &opts.seeds {
+                let (s, m) = (scenario.name(), model_name(model));
+                progress(&format!("{s}, {m} model, seed {seed}"));
+                let dir = match opts.seeds.len() {
+                    1 => opts.out_dir.join(s).join(m),
+                    _ => opts.out_dir.join(s).join(m).join(format!("seed-{seed}")),
+                };
+                let flight = FlightOptions {
+                    scenario,
+                    duration_s: scenario.default_duration_s() * opts.duration_scale,
+                    seed,
+                    baud: opts.baud,
+                    model,
+                    out_dir: dir,
+                    progress_every_s: f64::INFINITY,
+                    config: None,
+                    peer_px4: opts.peer_px4 && model == ProcessModel::Helicopter,
+                    world: None,
+                    airframe: None,
+                };
+                let result =
+                    fly(&flight, |_| {}).map_err(|e| CompareError::Flight(s, m, e.to_string()))?;
+                crate::output::finish(&flight, &result)
+                    .map_err(|e| CompareError::Flight(s, m, e.to_string()))?;
+                reports[j].push(read_report(&flight.out_dir)?);
+            }
         }
-        md.push_str(&scenario_table(scenario, &reports[0], &reports[1]));
+        let [heli, kin] = &reports;
+        match (opts.seeds.len(), heli.first(), kin.first()) {
+            (1, Some(h), Some(k)) => md.push_str(&scenario_table(scenario, h, k)),
+            _ => md.push_str(&family_table(scenario, &opts.seeds, heli, kin)),
+        }
         md.push('\n');
     }
     let path = opts.out_dir.join("compare.md");
@@ -274,6 +452,24 @@ mod tests {
             t.contains("| frames sent / CRC errors | 11250 / 0 | 11250 / 0 | — |"),
             "{t}"
         );
+    }
+
+    #[test]
+    fn a_family_table_gives_the_mean_and_the_worst_seed() {
+        let heli = [report(2.0, Some(3.0)), report(4.0, Some(1.0)), report(3.0, Some(2.0))];
+        let kin = [report(5.0, None), report(6.0, None), report(7.0, None)];
+        let mut heli = heli.to_vec();
+        heli[1]["coverage_2sigma"] = json!({ "pos_h": 0.8 });
+        heli[0]["coverage_2sigma"] = json!({ "pos_h": 0.96 });
+        let t = family_table(Scenario::Forward, &[4, 5, 6], &heli, &kin);
+        assert!(t.starts_with("#### forward (150 s, seeds 4–6: mean / worst (seed))"), "{t}");
+        // Errors: the worst is the largest; the peer's column from its own numbers.
+        assert!(
+            t.contains("| position, horizontal RMS, m | 3.00 / 4.00 (5) | 6.00 / 7.00 (6) | 2.00 / 3.00 (4) |"),
+            "{t}"
+        );
+        // Coverage: the worst is the smallest, in per cent, over the seeds that have it.
+        assert!(t.contains("| inside 2σ: position, horizontal, % | 88.00 / 80.00 (5) | n/a | — |"), "{t}");
     }
 
     #[test]

@@ -72,6 +72,10 @@ enum Command {
         /// Seed of every flight.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Fly several seeds (A..B inclusive, or A,B,C) and write the family tables: each metric's
+        /// mean and worst seed over their worlds and airframes.
+        #[arg(long)]
+        seeds: Option<String>,
         /// Link baud rate.
         #[arg(long, default_value_t = 230_400)]
         baud: u32,
@@ -137,6 +141,31 @@ fn progress_bar(now_s: f64, total_s: f64) {
         total_s
     );
     let _ = std::io::stderr().flush();
+}
+
+/// `A..B` (inclusive) or `A,B,C` as a list of seeds.
+fn parse_seeds(text: &str) -> Result<Vec<u64>, String> {
+    let bad = || format!("expected A..B (inclusive) or a comma-separated list, found {text:?}");
+    let seeds: Vec<u64> = match text.split_once("..") {
+        Some((a, b)) => {
+            let (a, b): (u64, u64) = (
+                a.trim().parse().map_err(|_| bad())?,
+                b.trim().parse().map_err(|_| bad())?,
+            );
+            if a > b || b - a >= 10_000 {
+                return Err(bad());
+            }
+            (a..=b).collect()
+        }
+        None => text
+            .split(',')
+            .map(|s| s.trim().parse().map_err(|_| bad()))
+            .collect::<Result<_, _>>()?,
+    };
+    if seeds.is_empty() {
+        return Err(bad());
+    }
+    Ok(seeds)
 }
 
 fn main() -> ExitCode {
@@ -216,6 +245,7 @@ fn main() -> ExitCode {
         Command::Compare {
             out,
             seed,
+            seeds,
             baud,
             scale,
             scenarios,
@@ -238,9 +268,17 @@ fn main() -> ExitCode {
                 eprintln!("heli-sim: --scale must be a positive number, not {scale}");
                 return ExitCode::FAILURE;
             }
+            let seeds = match seeds.as_deref().map(parse_seeds) {
+                None => vec![seed],
+                Some(Ok(s)) => s,
+                Some(Err(e)) => {
+                    eprintln!("heli-sim: --seeds: {e}");
+                    return ExitCode::FAILURE;
+                }
+            };
             let opts = CompareOptions {
                 scenarios: chosen,
-                seed,
+                seeds,
                 baud,
                 duration_scale: scale,
                 peer_px4,
