@@ -75,7 +75,13 @@ fn lqr(settings: &Settings) -> Result<Option<LqrAutopilot>, AutopilotError> {
     let Some(c) = &settings.control else {
         return Ok(None);
     };
-    let controller = HoverController::new(settings.ekf.params, c.weights, c.limits, c.hover_point)?;
+    let controller = HoverController::with_actuators(
+        settings.ekf.params,
+        c.weights,
+        c.actuators,
+        c.limits,
+        c.hover_point,
+    )?;
     // Within 0.3 m of the ground (NED z ≥ −0.3 with the origin at the take-off point) counts as landed.
     let target_on_ground = c.hover_point.position_ned.z >= -0.3;
     let mut resume_pwm_us = controller.trim().controls.to_pwm_us(&settings.ekf.params);

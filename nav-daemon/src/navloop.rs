@@ -62,6 +62,8 @@ pub struct NavLoop {
     last_sent: Option<CommandFrame>,
     last_t_s: Option<f64>,
     stats: LoopStats,
+    /// A replica of the tail gyro when the pedal drives one: the model's δ_ped is its output.
+    tail_gyro: Option<heli_model::TailGyro>,
 }
 
 impl NavLoop {
@@ -80,7 +82,16 @@ impl NavLoop {
             last_sent: None,
             last_t_s: None,
             stats: LoopStats::default(),
+            tail_gyro: None,
         }
+    }
+
+    /// The loop with the pedal driving `pedal` (default: the tail servo itself). With a tail gyro,
+    /// the pedal width (the pilot's, or ours) is the gyro's order, and the loop runs a replica of
+    /// the gyro on it and the estimated yaw rate: its output is the δ_ped the model takes (§4.5).
+    pub fn with_pedal(mut self, pedal: heli_model::PedalInput) -> Self {
+        self.tail_gyro = pedal.gyro();
+        self
     }
 
     /// The filter.
@@ -107,12 +118,19 @@ impl NavLoop {
         }
     }
 
-    /// The controls those widths make (a channel with no signal, 0, holds the trim-neutral value).
-    fn applied_controls(&self, pwm: &[u16; SERVO_CHANNELS]) -> Controls {
+    /// The controls those widths made over the interval of `dt_s` just ended (a channel with no
+    /// signal, 0, holds the trim-neutral value); the pedal through the tail gyro's replica, if any.
+    fn applied_controls(&mut self, pwm: &[u16; SERVO_CHANNELS], dt_s: f64) -> Controls {
         let n = self.params.pwm_neutral_us;
         let widths: [f64; SERVO_CHANNELS] =
             core::array::from_fn(|k| if pwm[k] == 0 { n[k] } else { f64::from(pwm[k]) });
-        Controls::from_pwm_us(widths, &self.params)
+        let mut c = Controls::from_pwm_us(widths, &self.params);
+        if let Some(g) = self.tail_gyro.as_mut() {
+            let r = self.filter.state().0[s::R];
+            let r = if r.is_finite() { r } else { 0.0 };
+            c.delta_ped = g.step(c.delta_ped, r, dt_s);
+        }
+        c
     }
 
     /// Runs the loop on one frame. In steady state (initialised, history full) this allocates and
@@ -122,7 +140,10 @@ impl NavLoop {
         self.stats.frames += 1;
         let input = self.measure.frame(frame);
         let (followed_pwm, followed_ours) = self.followed(&input);
-        let controls = self.applied_controls(&followed_pwm);
+        let interval_s = self
+            .last_t_s
+            .map_or(1.0 / 75.0, |t| (input.t_s - t).clamp(0.0, 1.0));
+        let controls = self.applied_controls(&followed_pwm, interval_s);
         self.filter.step(
             input.imu_t_s,
             controls,
@@ -130,9 +151,7 @@ impl NavLoop {
             input.imu,
             &input.aids,
         );
-        let dt_s = self
-            .last_t_s
-            .map_or(1.0 / 75.0, |t| (input.t_s - t).clamp(0.0, 1.0));
+        let dt_s = interval_s;
         self.last_t_s = Some(input.t_s);
         let healthy = self.filter.healthy();
         let pilot_us = (!followed_ours).then_some(followed_pwm);

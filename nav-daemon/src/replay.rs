@@ -124,7 +124,7 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
     }
     let autopilot = crate::autopilot::from_settings(&s)
         .map_err(|e| ReplayError::Settings(SettingsError::Config(format!("controller: {e}"))))?;
-    let mut nav = NavLoop::new(s.ekf, s.measure, autopilot);
+    let mut nav = NavLoop::new(s.ekf, s.measure, autopilot).with_pedal(s.pedal);
     let mut decoder = StreamDecoder::<SensorFrame>::new();
     for frame in decoder
         .feed(&bytes)

@@ -127,7 +127,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
              taken as north; the autopilot will fly on that heading, not the true one"
         );
     }
-    let mut nav = NavLoop::new(s.ekf, s.measure, autopilot);
+    let mut nav = NavLoop::new(s.ekf, s.measure, autopilot).with_pedal(s.pedal);
     let mut decoder = StreamDecoder::<SensorFrame>::new();
     let mut summary = RunSummary::default();
     let start = Instant::now();

@@ -33,6 +33,8 @@ pub struct ControlSettings {
     pub limits: heli_control::Limits,
     /// Where to hover.
     pub hover_point: heli_control::HoverPoint,
+    /// The actuators the design includes (the tail gyro's low-pass when the pedal drives one).
+    pub actuators: heli_control::ActuatorModel,
 }
 
 /// The loop's settings.
@@ -42,6 +44,9 @@ pub struct Settings {
     pub ekf: EkfConfig,
     /// Measurement layer.
     pub measure: MeasureConfig,
+    /// What the pedal width drives (the loop turns a tail gyro's order into its output for the
+    /// model).
+    pub pedal: heli_model::PedalInput,
     /// The controller (`None`: estimate only, the pilot keeps the servos).
     pub control: Option<ControlSettings>,
 }
@@ -122,13 +127,22 @@ fn from_config(cfg: heli_config::DaemonConfig) -> Settings {
         position_ned: nalgebra::Vector3::from(c.hover_ned_m),
         yaw_rad: c.hover_yaw_rad,
     };
+    let actuators = heli_control::ActuatorModel {
+        tail_gyro_cutoff_hz: match cfg.pedal {
+            heli_model::PedalInput::TailServo => None,
+            heli_model::PedalInput::TailGyro { cutoff_hz, .. } => Some(cutoff_hz),
+        },
+        ..heli_control::ActuatorModel::default()
+    };
     Settings {
         ekf: cfg.ekf,
         measure,
+        pedal: cfg.pedal,
         control: Some(ControlSettings {
             weights,
             limits,
             hover_point,
+            actuators,
         }),
     }
 }

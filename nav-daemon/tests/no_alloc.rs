@@ -158,7 +158,8 @@ fn the_navigation_loop_allocates_nothing_in_steady_state() {
         autopilot.is_some(),
         "the shipped settings fly the LQR autopilot"
     );
-    let mut nav = NavLoop::new(settings.ekf, settings.measure, autopilot);
+    let mut nav =
+        NavLoop::new(settings.ekf, settings.measure, autopilot).with_pedal(settings.pedal);
     let mut stream = Endless::new();
 
     // Warm-up: initialisation, the measurement layer's calibration, and a history filled several

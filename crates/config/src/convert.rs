@@ -44,6 +44,7 @@ const fn num(rule: Rule, unit: &'static str) -> Num {
 pub(crate) fn convert(raw: &RawFile, path: &Path) -> R<DaemonConfig> {
     let cx = Ctx { path };
     let params = airframe(cx, raw.airframe.as_ref())?;
+    let pedal = pedal(cx, raw.airframe.as_ref())?;
     let mut ekf = EkfConfig::paper_defaults(ProcessModel::Helicopter);
     ekf.params = params;
     estimator(cx, raw.estimator.as_ref(), &mut ekf)?;
@@ -58,6 +59,7 @@ pub(crate) fn convert(raw: &RawFile, path: &Path) -> R<DaemonConfig> {
     let mag_calibration = magnetometer(cx, raw.magnetometer.as_ref())?;
     Ok(DaemonConfig {
         mag_calibration,
+        pedal,
         ekf,
         delays,
         gains,
@@ -104,6 +106,51 @@ fn magnetometer(cx: Ctx<'_>, m: Option<&raw::RawMagnetometer>) -> R<MagCalibrati
         out.soft_iron = s;
     }
     Ok(out)
+}
+
+/// `airframe.pedal_drives` (`"tail-gyro"`, the default, or `"tail-servo"`) and the gyro's
+/// `tail_gyro_cutoff_hz` (0.5–20) and `tail_gyro_rate_gain_us_per_radps` (±1000).
+fn pedal(cx: Ctx<'_>, a: Option<&raw::RawAirframe>) -> R<heli_model::PedalInput> {
+    use heli_model::PedalInput;
+    let Some(a) = a else {
+        return Ok(PedalInput::PAPER);
+    };
+    let PedalInput::TailGyro {
+        cutoff_hz,
+        rate_gain,
+    } = PedalInput::PAPER
+    else {
+        return Ok(PedalInput::PAPER);
+    };
+    let cutoff_hz = cx.opt_number(
+        "airframe.tail_gyro_cutoff_hz",
+        &a.tail_gyro_cutoff_hz,
+        cutoff_hz,
+        num(Rule::Range(0.5, 20.0), "Hz"),
+    )?;
+    let rate_gain = cx.opt_number(
+        "airframe.tail_gyro_rate_gain_us_per_radps",
+        &a.tail_gyro_rate_gain_us_per_radps,
+        rate_gain,
+        num(Rule::Range(-1000.0, 1000.0), "µs per rad/s"),
+    )?;
+    let key = "airframe.pedal_drives";
+    let expected =
+        "\"tail-gyro\" (the width is a tail gyro's order) or \"tail-servo\" (the servo's position)";
+    match &a.pedal_drives {
+        None => Ok(PedalInput::TailGyro {
+            cutoff_hz,
+            rate_gain,
+        }),
+        Some(v) => match cx.string(key, v, expected)? {
+            "tail-gyro" => Ok(PedalInput::TailGyro {
+                cutoff_hz,
+                rate_gain,
+            }),
+            "tail-servo" => Ok(PedalInput::TailServo),
+            _ => Err(cx.invalid(key, expected, show(v))),
+        },
+    }
 }
 
 /// `[airframe]`: required, every key required.

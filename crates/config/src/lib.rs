@@ -68,6 +68,8 @@ pub struct DaemonConfig {
     pub baro: BaroConfig,
     /// The magnetometer's calibration (`[magnetometer]`).
     pub mag_calibration: MagCalibration,
+    /// What the pedal width drives (`airframe.pedal_drives`, `airframe.tail_gyro_*`).
+    pub pedal: heli_model::PedalInput,
     /// The file this came from.
     pub source_path: PathBuf,
 }

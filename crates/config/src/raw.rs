@@ -71,6 +71,9 @@ pub(crate) struct RawAirframe {
     pub tau_ground_s: Leaf,
     pub pwm_neutral_us: Leaf,
     pub pwm_reversed: Leaf,
+    pub pedal_drives: Leaf,
+    pub tail_gyro_cutoff_hz: Leaf,
+    pub tail_gyro_rate_gain_us_per_radps: Leaf,
 }
 
 /// `[imu]`.

@@ -42,8 +42,8 @@ pub fn replace_section(base: &str, name: &str, section: &str) -> String {
     out
 }
 
-/// The `[airframe]` section for `p`.
-pub fn airframe_section(p: &Parameters) -> String {
+/// The `[airframe]` section for `p`, its pedal driving `pedal`.
+pub fn airframe_section(p: &Parameters, pedal: &heli_model::PedalInput) -> String {
     let i = &p.inertia;
     let row = |r: usize| {
         format!(
@@ -99,6 +99,17 @@ pub fn airframe_section(p: &Parameters) -> String {
     s.push_str(&format!("pwm_neutral_us = [{}]\n", n.join(", ")));
     let r: Vec<String> = p.pwm_reversed.iter().map(|v| v.to_string()).collect();
     s.push_str(&format!("pwm_reversed = [{}]\n", r.join(", ")));
+    match *pedal {
+        heli_model::PedalInput::TailServo => s.push_str("pedal_drives = \"tail-servo\"\n"),
+        heli_model::PedalInput::TailGyro {
+            cutoff_hz,
+            rate_gain,
+        } => s.push_str(&format!(
+            "pedal_drives = \"tail-gyro\"\ntail_gyro_cutoff_hz = {}\ntail_gyro_rate_gain_us_per_radps = {}\n",
+            num(cutoff_hz),
+            num(rate_gain)
+        )),
+    }
     s
 }
 
@@ -144,10 +155,22 @@ mod tests {
             hard_iron_t: nalgebra::Vector3::new(0.123e-6, -0.9e-6, 1e-7),
             soft_iron: nalgebra::Matrix3::new(1.01, 0.02, 0.0, 0.02, 0.99, 0.0, 0.0, 0.0, 1.0),
         };
-        let text = replace_section(SHIPPED, "airframe", &airframe_section(&p));
+        let pedal = heli_model::PedalInput::TailGyro {
+            cutoff_hz: 3.5,
+            rate_gain: -45.0,
+        };
+        let text = replace_section(SHIPPED, "airframe", &airframe_section(&p, &pedal));
         let text = replace_section(&text, "magnetometer", &magnetometer_section(&cal));
         let cfg = crate::parse_str(&text, Path::new("written.toml")).expect("loads");
         assert_eq!(cfg.ekf.params, p);
+        assert_eq!(cfg.pedal, pedal);
+        let servo = replace_section(
+            SHIPPED,
+            "airframe",
+            &airframe_section(&p, &heli_model::PedalInput::TailServo),
+        );
+        let servo = crate::parse_str(&servo, Path::new("servo.toml")).expect("loads");
+        assert_eq!(servo.pedal, heli_model::PedalInput::TailServo);
         assert!((cfg.mag_calibration.hard_iron_t - cal.hard_iron_t).norm() < 1e-18);
         assert_eq!(cfg.mag_calibration.soft_iron, cal.soft_iron);
         // Only the replaced sections changed: the rest is the shipped file's.

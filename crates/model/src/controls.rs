@@ -127,6 +127,44 @@ impl TailGyro {
     }
 }
 
+/// What the pedal width drives: the tail servo itself, or a tail gyro (heading-hold or rate gyro)
+/// whose output drives the servo (paper §4.5: a 2 Hz low-pass on the pilot's order plus a
+/// feedforward of the yaw rate). The model's δ_ped is the servo's; with a tail gyro the width the
+/// MCU captures or the daemon commands is the gyro's *input*, and the gyro's output is what the
+/// model needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PedalInput {
+    /// The width is the tail servo's position.
+    TailServo,
+    /// The width is a tail gyro's order.
+    TailGyro {
+        /// Its low-pass cut-off \[Hz\].
+        cutoff_hz: f64,
+        /// Its yaw-rate feedforward [µs per rad/s].
+        rate_gain: f64,
+    },
+}
+
+impl PedalInput {
+    /// The paper's: a tail gyro with a 2 Hz low-pass and a 60 µs/(rad/s) rate feedforward (the
+    /// gain is not published: assumed, to identify).
+    pub const PAPER: Self = Self::TailGyro {
+        cutoff_hz: 2.0,
+        rate_gain: 60.0,
+    };
+
+    /// A replica of the gyro, at rest, if there is one.
+    pub fn gyro(&self) -> Option<TailGyro> {
+        match *self {
+            Self::TailServo => None,
+            Self::TailGyro {
+                cutoff_hz,
+                rate_gain,
+            } => Some(TailGyro::new(cutoff_hz, rate_gain)),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -25,7 +25,7 @@ pub mod trim;
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
-pub use controls::{Controls, TailGyro, N_CONTROLS};
+pub use controls::{Controls, PedalInput, TailGyro, N_CONTROLS};
 pub use params::{ParamError, Parameters};
 pub use real::{Dual, Real};
 pub use state::{State23, N_STATES};

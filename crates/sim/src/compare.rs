@@ -456,20 +456,30 @@ mod tests {
 
     #[test]
     fn a_family_table_gives_the_mean_and_the_worst_seed() {
-        let heli = [report(2.0, Some(3.0)), report(4.0, Some(1.0)), report(3.0, Some(2.0))];
+        let heli = [
+            report(2.0, Some(3.0)),
+            report(4.0, Some(1.0)),
+            report(3.0, Some(2.0)),
+        ];
         let kin = [report(5.0, None), report(6.0, None), report(7.0, None)];
         let mut heli = heli.to_vec();
         heli[1]["coverage_2sigma"] = json!({ "pos_h": 0.8 });
         heli[0]["coverage_2sigma"] = json!({ "pos_h": 0.96 });
         let t = family_table(Scenario::Forward, &[4, 5, 6], &heli, &kin);
-        assert!(t.starts_with("#### forward (150 s, seeds 4–6: mean / worst (seed))"), "{t}");
+        assert!(
+            t.starts_with("#### forward (150 s, seeds 4–6: mean / worst (seed))"),
+            "{t}"
+        );
         // Errors: the worst is the largest; the peer's column from its own numbers.
         assert!(
             t.contains("| position, horizontal RMS, m | 3.00 / 4.00 (5) | 6.00 / 7.00 (6) | 2.00 / 3.00 (4) |"),
             "{t}"
         );
         // Coverage: the worst is the smallest, in per cent, over the seeds that have it.
-        assert!(t.contains("| inside 2σ: position, horizontal, % | 88.00 / 80.00 (5) | n/a | — |"), "{t}");
+        assert!(
+            t.contains("| inside 2σ: position, horizontal, % | 88.00 / 80.00 (5) | n/a | — |"),
+            "{t}"
+        );
     }
 
     #[test]

@@ -207,7 +207,17 @@ pub fn fly(
     };
     use heli_config::write::{airframe_section, magnetometer_section, replace_section};
     let text = match &opts.config {
-        None => replace_section(&base, "airframe", &airframe_section(&airframe.nominal)),
+        None => replace_section(
+            &base,
+            "airframe",
+            &airframe_section(
+                &airframe.nominal,
+                &heli_model::PedalInput::TailGyro {
+                    cutoff_hz: setup.truth.tail_gyro_cutoff_hz,
+                    rate_gain: setup.truth.tail_gyro_rate_gain,
+                },
+            ),
+        ),
         Some(_) => base,
     };
     let text = replace_section(
@@ -237,7 +247,8 @@ pub fn fly(
         )?),
         false => None,
     };
-    let mut nav = NavLoop::new(settings.ekf, settings.measure, autopilot);
+    let mut nav =
+        NavLoop::new(settings.ekf, settings.measure, autopilot).with_pedal(settings.pedal);
     let mut truth =
         Truth::new(setup.truth).map_err(|e| FlightError::Setup(format!("truth: {e:?}")))?;
     let mut sensors = Sensors::new(setup.sensors.clone(), opts.seed);

@@ -495,7 +495,8 @@ pub fn replay_capture(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError
     let ekf_config = settings.ekf.clone();
     let process_model = settings.ekf.process_model;
     let baro_qnh_pa = settings.measure.baro_reference_pa;
-    let mut nav = NavLoop::new(settings.ekf, settings.measure, autopilot);
+    let mut nav =
+        NavLoop::new(settings.ekf, settings.measure, autopilot).with_pedal(settings.pedal);
     // Calibration words come first in a capture; the MCU reads them at power-up.
     let records: Vec<Record> = reader
         .collect::<Result<_, _>>()
