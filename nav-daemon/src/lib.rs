@@ -8,6 +8,7 @@
 
 pub mod autopilot;
 pub mod decode;
+pub mod logging;
 pub mod measure;
 pub mod navloop;
 pub mod realtime;

@@ -51,8 +51,8 @@ enum Command {
         /// Serial device (e.g. /dev/ttyS1, or a pty).
         #[arg(long)]
         port: String,
-        /// Baud rate (the MCU's link rate).
-        #[arg(long, default_value_t = 230_400)]
+        /// Baud rate (the MCU's link rate; one the configuration accepts).
+        #[arg(long, default_value_t = 230_400, value_parser = link_baud)]
         baud: u32,
         /// Airframe configuration.
         #[arg(long)]
@@ -63,8 +63,9 @@ enum Command {
         /// Estimate CSV.
         #[arg(long)]
         estimate: Option<PathBuf>,
-        /// Stop after this many seconds (default: run until stopped by a signal).
-        #[arg(long)]
+        /// Stop after this many seconds, more than 0 and at most 10^7 (default: run until stopped
+        /// by a signal).
+        #[arg(long, value_parser = duration_s)]
         duration_s: Option<f64>,
         /// Run under SCHED_FIFO at this priority (1-99; needs CAP_SYS_NICE).
         #[arg(long)]
@@ -75,7 +76,28 @@ enum Command {
     },
 }
 
+/// `--baud`: one of the rates the configuration's `serial.baud` accepts.
+fn link_baud(text: &str) -> Result<u32, String> {
+    let known = heli_config::KNOWN_BAUDS;
+    match text.parse::<u32>() {
+        Ok(b) if known.contains(&b) => Ok(b),
+        _ => Err(format!(
+            "expected one of {}",
+            known.map(|b| b.to_string()).join(", ")
+        )),
+    }
+}
+
+/// `--duration-s`: a number of seconds, > 0 and ≤ 10^7 (115 days: beyond it, run without one).
+fn duration_s(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(d) if d > 0.0 && d <= 1e7 => Ok(d),
+        _ => Err("expected a number of seconds, more than 0 and at most 10000000".to_owned()),
+    }
+}
+
 fn main() -> ExitCode {
+    nav_daemon::logging::init();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Decode { capture, format } => match File::open(&capture) {
@@ -85,7 +107,7 @@ fn main() -> ExitCode {
                 match decode_stream(BufReader::new(file), &mut out, format) {
                     Ok(summary) => {
                         let _ = out.flush();
-                        eprintln!("{}: {summary}", capture.display());
+                        log::info!("{}: {summary}", capture.display());
                         Ok(())
                     }
                     Err(e) if e.kind() == io::ErrorKind::BrokenPipe => Ok(()),
@@ -106,7 +128,7 @@ fn main() -> ExitCode {
             estimate,
             commands,
         })
-        .map(|summary| eprintln!("{summary}"))
+        .map(|summary| log::info!("{summary}"))
         .map_err(|e| e.to_string()),
         Command::Run {
             port,
@@ -120,14 +142,14 @@ fn main() -> ExitCode {
         } => {
             if let Some(priority) = realtime {
                 match nav_daemon::realtime::set_fifo_priority(priority) {
-                    Ok(()) => eprintln!("nav-daemon: SCHED_FIFO priority {priority}"),
-                    Err(e) => eprintln!("nav-daemon: --realtime: {e} (running without)"),
+                    Ok(()) => log::info!("SCHED_FIFO priority {priority}"),
+                    Err(e) => log::warn!("--realtime: {e} (running without)"),
                 }
             }
             if mlock {
                 match nav_daemon::realtime::lock_memory() {
-                    Ok(()) => eprintln!("nav-daemon: memory locked"),
-                    Err(e) => eprintln!("nav-daemon: --mlock: {e} (running without)"),
+                    Ok(()) => log::info!("memory locked"),
+                    Err(e) => log::warn!("--mlock: {e} (running without)"),
                 }
             }
             run(&RunOptions {
@@ -138,14 +160,14 @@ fn main() -> ExitCode {
                 estimate,
                 duration_s,
             })
-            .map(|summary| eprintln!("{summary}"))
+            .map(|summary| log::info!("{summary}"))
             .map_err(|e| e.to_string())
         }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(message) => {
-            eprintln!("nav-daemon: {message}");
+            log::error!("{message}");
             ExitCode::FAILURE
         }
     }

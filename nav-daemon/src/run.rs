@@ -122,8 +122,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let autopilot = crate::autopilot::from_settings(&s)
         .map_err(|e| RunError::Settings(SettingsError::Config(format!("controller: {e}"))))?;
     if s.ekf.mag_reference == heli_ekf::filter::MagReference::Learn {
-        eprintln!(
-            "nav-daemon: warning: estimator.mag_reference_ut = \"learn\": the heading at power-up is \
+        log::warn!(
+            "estimator.mag_reference_ut = \"learn\": the heading at power-up is \
              taken as north; the autopilot will fly on that heading, not the true one"
         );
     }
@@ -146,13 +146,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             match open(&opts.port, opts.baud) {
                 Ok(p) => {
                     summary.opens += 1;
-                    eprintln!("nav-daemon: {} open at {} baud", opts.port, opts.baud);
+                    log::info!("{} open at {} baud", opts.port, opts.baud);
                     port = Some(p);
                     backoff = Duration::from_millis(100);
                 }
                 Err(e) => {
-                    eprintln!(
-                        "nav-daemon: cannot open {}: {e}; retrying in {} ms",
+                    log::warn!(
+                        "cannot open {}: {e}; retrying in {} ms",
                         opts.port,
                         backoff.as_millis()
                     );
@@ -172,7 +172,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 0
             }
             Err(e) => {
-                eprintln!("nav-daemon: {}: {e}; reopening", opts.port);
+                log::warn!("{}: {e}; reopening", opts.port);
                 port = None;
                 std::thread::sleep(Duration::from_millis(100));
                 continue;
@@ -209,7 +209,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             silent_reported = false;
         }
         if last_frame.elapsed() > Duration::from_secs(1) && !silent_reported {
-            eprintln!("nav-daemon: no frame for 1 s: link silent");
+            log::warn!("no frame for 1 s: link silent");
             silent_reported = true;
         }
         let window = window_start.elapsed();
@@ -222,8 +222,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             } else {
                 0
             };
-            eprintln!(
-                "nav-daemon: {:.1} frames/s, CRC errors {}, bytes dropped {}, gated {}, barometer out of range {} stuck {}{}, loop {} µs mean {} µs max, heading {}, healthy {}",
+            log::info!(
+                "{:.1} frames/s, CRC errors {}, bytes dropped {}, gated {}, barometer out of range {} stuck {}{}, loop {} µs mean {} µs max, heading {}, healthy {}",
                 window_frames as f64 / window.as_secs_f64(),
                 stats.crc_errors,
                 stats.bytes_dropped,
