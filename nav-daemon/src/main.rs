@@ -46,6 +46,15 @@ enum Command {
         #[arg(long)]
         commands: Option<PathBuf>,
     },
+    /// Copy every record of a damaged capture (cut by a crash, one record header damaged) before
+    /// its first damage into a new capture that replays.
+    Salvage {
+        /// The damaged capture.
+        capture: PathBuf,
+        /// The new capture (must not exist).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Run on the serial link to the MCU: estimate, control, answer every frame with a command.
     Run {
         /// Serial device (e.g. /dev/ttyS1, or a pty).
@@ -74,6 +83,27 @@ enum Command {
         #[arg(long)]
         mlock: bool,
     },
+}
+
+/// `nav-daemon salvage`.
+fn salvage(capture: &std::path::Path, out: &std::path::Path) -> Result<(), String> {
+    let input =
+        File::open(capture).map_err(|e| format!("cannot open {}: {e}", capture.display()))?;
+    let output = File::options()
+        .write(true)
+        .create_new(true)
+        .open(out)
+        .map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    match heli_capture::salvage(BufReader::new(input), BufWriter::new(output)) {
+        Ok(s) => {
+            log::info!("{}: {s}; wrote {}", capture.display(), out.display());
+            Ok(())
+        }
+        Err(e) => {
+            let _ = std::fs::remove_file(out);
+            Err(format!("{}: {e}", capture.display()))
+        }
+    }
 }
 
 /// `--baud`: one of the rates the configuration's `serial.baud` accepts.
@@ -130,6 +160,7 @@ fn main() -> ExitCode {
         })
         .map(|summary| log::info!("{summary}"))
         .map_err(|e| e.to_string()),
+        Command::Salvage { capture, out } => salvage(&capture, &out),
         Command::Run {
             port,
             baud,

@@ -5,7 +5,11 @@
 //! recorded, with host times, into a capture file that `nav-daemon replay` reads. Once a second it
 //! logs its health: frames per second, CRC errors and dropped bytes, gated measurements, loop time.
 //! A dead link (silence, a device that vanished) never ends the run: the daemon says so, reopens the
-//! port with back-off, and carries on; only `--duration-s` or a signal stops it.
+//! port with back-off, and carries on; only `--duration-s` or SIGINT/SIGTERM stops it, and both end
+//! the same way: the summary logged, the recording and the estimate flushed whole.
+//!
+//! `--record` never overwrites: a path that exists already (the previous run's recording, a
+//! restarted unit's) gets a new file beside it, the UTC start time in its name.
 
 use std::fmt;
 use std::fs::File;
@@ -103,9 +107,21 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             .map(BufWriter::new)
             .map_err(|e| RunError::Io(p.clone(), e))
     };
-    let mut recorder = match &opts.record {
-        Some(p) => {
-            let mut w = CaptureWriter::new(create(p)?).map_err(|e| RunError::Io(p.clone(), e))?;
+    let record_path = opts.record.as_ref().map(new_recording).transpose()?;
+    let mut recorder = match &record_path {
+        Some((p, file)) => {
+            if Some(p) != opts.record.as_ref() {
+                log::warn!(
+                    "{} exists: recording to {} instead",
+                    opts.record
+                        .as_ref()
+                        .map_or(String::new(), |r| r.display().to_string()),
+                    p.display()
+                );
+            }
+            let file = file.try_clone().map_err(|e| RunError::Io(p.clone(), e))?;
+            let mut w =
+                CaptureWriter::new(BufWriter::new(file)).map_err(|e| RunError::Io(p.clone(), e))?;
             // The link's speed, both directions, so a replay knows it (capture source 7).
             for line in [Source::LinkToBoard, Source::LinkToMcu] {
                 w.write_line_settings(0, &LineSettings::uart_8n1(line, opts.baud))
@@ -128,6 +144,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         );
     }
     let mut nav = NavLoop::new(s.ekf, s.measure, autopilot).with_pedal(s.pedal);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        if let Err(e) = signal_hook::flag::register(signal, std::sync::Arc::clone(&stop)) {
+            log::warn!("cannot handle signal {signal}: {e}");
+        }
+    }
     let mut decoder = StreamDecoder::<SensorFrame>::new();
     let mut summary = RunSummary::default();
     let start = Instant::now();
@@ -142,6 +164,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let mut last_frame = Instant::now();
     let mut silent_reported = false;
     while deadline.is_none_or(|d| Instant::now() < d) {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            log::info!("stopped by a signal");
+            break;
+        }
         let Some(p) = port.as_mut() else {
             match open(&opts.port, opts.baud) {
                 Ok(p) => {
@@ -252,7 +278,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     summary.bytes_dropped = decoder.stats().bytes_dropped;
     summary.measure = nav.measure().stats();
     if let Some(r) = recorder {
-        if let (Ok(mut w), Some(p)) = (r.finish(), opts.record.as_ref()) {
+        if let (Ok(mut w), Some((p, _))) = (r.finish(), record_path.as_ref()) {
             w.flush().map_err(|e| RunError::Io(p.clone(), e))?;
         }
     }
@@ -279,5 +305,97 @@ fn heading_text(h: &heli_ekf::filter::HeadingStatus) -> String {
         (None, Some(_), _) => "unknown (averaging the magnetometer)".to_owned(),
         (None, None, Some(e)) => format!("unknown (no site field: {e})"),
         (None, None, None) => "unknown (waiting for a GPS fix with a date)".to_owned(),
+    }
+}
+
+/// Opens a new recording at `path`, or beside it with the UTC time in its name when `path`
+/// exists (never truncating a recording); returns the path used and the file.
+fn new_recording(path: &PathBuf) -> Result<(PathBuf, File), RunError> {
+    let open = |p: &PathBuf| File::options().write(true).create_new(true).open(p);
+    match open(path) {
+        Ok(f) => return Ok((path.clone(), f)),
+        Err(e) if e.kind() != io::ErrorKind::AlreadyExists => {
+            return Err(RunError::Io(path.clone(), e))
+        }
+        Err(_) => {}
+    }
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let stem = path
+        .file_stem()
+        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+    let ext = path
+        .extension()
+        .map_or_else(String::new, |e| format!(".{}", e.to_string_lossy()));
+    for n in 0..1000u32 {
+        let suffix = if n == 0 {
+            String::new()
+        } else {
+            format!("-{n}")
+        };
+        let candidate = path.with_file_name(format!("{stem}-{}{suffix}{ext}", utc_stamp(secs)));
+        match open(&candidate) {
+            Ok(f) => return Ok((candidate, f)),
+            Err(e) if e.kind() == io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(RunError::Io(candidate, e)),
+        }
+    }
+    Err(RunError::Io(
+        path.clone(),
+        io::Error::new(
+            io::ErrorKind::AlreadyExists,
+            "no free name for a new recording",
+        ),
+    ))
+}
+
+/// `YYYYmmddTHHMMSSZ` for seconds since 1970 (civil from days, Howard Hinnant's algorithm).
+fn utc_stamp(secs: u64) -> String {
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
+        rem / 3600,
+        (rem / 60) % 60,
+        rem % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_stamp_is_utc_civil_time() {
+        assert_eq!(utc_stamp(0), "19700101T000000Z");
+        assert_eq!(utc_stamp(951_782_400), "20000229T000000Z");
+        assert_eq!(utc_stamp(1_797_584_620), "20261218T090340Z");
+    }
+
+    #[test]
+    fn an_existing_recording_is_never_truncated() {
+        let dir = std::env::temp_dir().join(format!("nav-daemon-rec-{}", std::process::id()));
+        let _ = std::fs::create_dir_all(&dir);
+        let path = dir.join("link.cap");
+        std::fs::write(&path, b"the previous run").expect("write");
+        let (first, _) = new_recording(&path).expect("a new file");
+        let (second, _) = new_recording(&path).expect("another");
+        assert_eq!(std::fs::read(&path).expect("read"), b"the previous run");
+        assert!(
+            first != path && second != path && first != second,
+            "{first:?} {second:?}"
+        );
+        assert!(first.to_string_lossy().ends_with(".cap"), "{first:?}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -214,3 +214,73 @@ fn garbage_gaps_and_silence_on_the_line_cost_only_themselves() {
     );
     assert!(log.contains(&summary), "expected '{summary}' in:\n{log}");
 }
+
+/// SIGTERM (as systemd stops the unit) and SIGINT end a run as `--duration-s` does: promptly, with
+/// the summary logged and the recording whole — every record readable, every frame the daemon
+/// answered in it (before, a signal killed it: no summary, up to a second of recording lost, and a
+/// file that could end inside a record). A recording path that exists is never overwritten.
+#[test]
+fn a_signal_stops_the_run_with_its_summary_and_a_whole_recording() {
+    for signal in [libc::SIGTERM, libc::SIGINT] {
+        let record = tmp(&format!("signal-{signal}.cap"));
+        std::fs::write(&record, b"the previous run's recording").expect("write");
+        let record_arg = record.to_string_lossy().into_owned();
+        let (mut mcu, daemon) = Mcu::with_daemon(&["--duration-s", "60", "--record", &record_arg]);
+        let frames = sample_frames();
+        let start = Instant::now();
+        for (k, f) in frames.iter().take(75).enumerate() {
+            mcu.listen_until(start + FRAME_PERIOD * k as u32);
+            mcu.send(&f.encode());
+        }
+        mcu.listen_for(Duration::from_millis(300));
+        let pid = libc::pid_t::try_from(daemon.id()).expect("a pid");
+        // SAFETY: signalling the child this test spawned and still owns.
+        assert_eq!(unsafe { libc::kill(pid, signal) }, 0);
+        let stopped = Instant::now();
+        let (out, log) = finish(daemon);
+        assert!(
+            stopped.elapsed() < Duration::from_secs(2),
+            "{signal}: not prompt\n{log}"
+        );
+        assert!(out.status.success(), "{signal}: {:?}\n{log}", out.status);
+        assert!(log.contains("stopped by a signal"), "{log}");
+        assert!(
+            log.contains("75 frames, 75 commands"),
+            "{signal}: the summary\n{log}"
+        );
+        // The old file is untouched; the new one, beside it, reads whole.
+        assert_eq!(
+            std::fs::read(&record).expect("old"),
+            b"the previous run's recording"
+        );
+        let dir = record.parent().expect("dir");
+        let stem = record
+            .file_stem()
+            .expect("stem")
+            .to_string_lossy()
+            .into_owned();
+        let new: Vec<PathBuf> = std::fs::read_dir(dir)
+            .expect("dir")
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p != &record
+                    && p.file_name()
+                        .is_some_and(|n| n.to_string_lossy().starts_with(&stem))
+            })
+            .collect();
+        assert_eq!(new.len(), 1, "{new:?}\n{log}");
+        let bytes = std::fs::read(&new[0]).expect("recording");
+        let records: Vec<heli_capture::Record> = heli_capture::CaptureReader::new(bytes.as_slice())
+            .expect("a capture")
+            .collect::<Result<_, _>>()
+            .expect("every record whole");
+        let to_board: usize = records
+            .iter()
+            .filter(|r| r.source == heli_capture::Source::LinkToBoard)
+            .map(|r| r.bytes.len())
+            .sum();
+        assert_eq!(to_board, 75 * SENSOR_FRAME_LEN, "{signal}");
+        let _ = std::fs::remove_file(&record);
+        let _ = std::fs::remove_file(&new[0]);
+    }
+}

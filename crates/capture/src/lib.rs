@@ -359,6 +359,10 @@ impl<W: Write> CaptureWriter<W> {
 
     /// Appends a record; chunks longer than 65535 bytes are split (the next part's time is the same,
     /// which a replay reads as "back to back"). A time before the previous record's is raised to it.
+    ///
+    /// Each record reaches the underlying writer in one `write_all` (header and payload together),
+    /// so a buffered writer's file ends on a record boundary after every flush of its buffer: a
+    /// recorder killed between two flushes leaves a capture that reads to its last flush.
     pub fn write(&mut self, t_ns: u64, source: Source, bytes: &[u8]) -> io::Result<()> {
         let t_ns = t_ns.max(self.last_ns);
         self.last_ns = t_ns;
@@ -368,11 +372,15 @@ impl<W: Write> CaptureWriter<W> {
         } else {
             bytes.chunks(usize::from(u16::MAX)).collect()
         };
+        let mut record =
+            Vec::with_capacity(RECORD_HEADER_LEN + bytes.len().min(usize::from(u16::MAX)));
         for chunk in parts {
-            self.out.write_all(&t_ns.to_le_bytes())?;
-            self.out.write_all(&[source as u8])?;
-            self.out.write_all(&(chunk.len() as u16).to_le_bytes())?;
-            self.out.write_all(chunk)?;
+            record.clear();
+            record.extend_from_slice(&t_ns.to_le_bytes());
+            record.push(source as u8);
+            record.extend_from_slice(&(chunk.len() as u16).to_le_bytes());
+            record.extend_from_slice(chunk);
+            self.out.write_all(&record)?;
         }
         Ok(())
     }
@@ -393,6 +401,64 @@ impl<W: Write> CaptureWriter<W> {
         self.out.flush()?;
         Ok(self.out)
     }
+}
+
+/// What [`salvage`] kept of a damaged capture.
+#[derive(Debug)]
+pub struct Salvage {
+    /// Records copied.
+    pub records: u64,
+    /// Bytes of the input in those records and the header.
+    pub bytes_kept: u64,
+    /// Why the copy stopped, if not at the end of the input: the first damage.
+    pub stopped_by: Option<CaptureError>,
+}
+
+impl fmt::Display for Salvage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} records kept ({} bytes)",
+            self.records, self.bytes_kept
+        )?;
+        match &self.stopped_by {
+            None => write!(f, "; the capture was intact"),
+            Some(e) => write!(f, "; stopped at the first damage: {e}"),
+        }
+    }
+}
+
+/// Copies every record of `input` before its first damage (a record cut by the end of the file,
+/// an unknown source, a wrong fixed length, a time going back) into a new capture on `output`: a
+/// recording cut by a crash or damaged in one record header replays up to the damage instead of
+/// being refused whole. A damaged file header is an error (there is nothing to salvage).
+pub fn salvage<R: Read, W: Write>(input: R, output: W) -> Result<Salvage, CaptureError> {
+    let mut reader = CaptureReader::new(input)?;
+    let mut writer = CaptureWriter::new(output).map_err(CaptureError::Io)?;
+    let mut out = Salvage {
+        records: 0,
+        bytes_kept: u64::from(HEADER_LEN),
+        stopped_by: None,
+    };
+    loop {
+        match reader.next_record() {
+            Ok(Some(r)) => {
+                writer
+                    .write(r.t_ns, r.source, &r.bytes)
+                    .map_err(CaptureError::Io)?;
+                out.records += 1;
+                out.bytes_kept += (RECORD_HEADER_LEN + r.bytes.len()) as u64;
+            }
+            Ok(None) => break,
+            Err(CaptureError::Io(e)) => return Err(CaptureError::Io(e)),
+            Err(e) => {
+                out.stopped_by = Some(e);
+                break;
+            }
+        }
+    }
+    writer.finish().map_err(CaptureError::Io)?;
+    Ok(out)
 }
 
 /// Whether `bytes` start like a capture (so that a tool can accept raw streams too).
@@ -524,6 +590,74 @@ mod tests {
         let bytes = capture(&[(0x0102_0304_0506_0708, Source::Switches, vec![0x03])]);
         assert_eq!(&bytes[..16], b"HELICAP1\x01\x00\x10\x00\x00\x00\x00\x00");
         assert_eq!(&bytes[16..], &[8, 7, 6, 5, 4, 3, 2, 1, 5, 1, 0, 3]);
+    }
+
+    #[test]
+    fn salvage_keeps_every_record_before_the_damage() {
+        let records: Vec<(u64, Source, Vec<u8>)> = (0..10u64)
+            .map(|k| (k * 1000, Source::Imu, vec![k as u8; 31]))
+            .collect();
+        let good = capture(&records);
+        let reads = |bytes: &[u8]| -> Vec<Record> {
+            CaptureReader::new(bytes)
+                .expect("header")
+                .collect::<Result<_, _>>()
+                .expect("records")
+        };
+        // An intact capture comes out the same.
+        let mut out = Vec::new();
+        let s = salvage(good.as_slice(), &mut out).expect("salvage");
+        assert_eq!((s.records, s.stopped_by.is_none()), (10, true));
+        assert_eq!(out, good);
+        // Cut inside the 8th record (a crash): the 7 before it, and the reader refuses the cut one.
+        let record_len = RECORD_HEADER_LEN + 31;
+        let cut = &good[..16 + 7 * record_len + 20];
+        assert!(CaptureReader::new(cut)
+            .expect("header")
+            .collect::<Result<Vec<_>, _>>()
+            .is_err());
+        let mut out = Vec::new();
+        let s = salvage(cut, &mut out).expect("salvage");
+        assert_eq!(s.records, 7);
+        assert!(
+            matches!(s.stopped_by, Some(CaptureError::Truncated { .. })),
+            "{s}"
+        );
+        assert_eq!(reads(&out).len(), 7);
+        assert_eq!(s.bytes_kept as usize, 16 + 7 * record_len);
+        // A damaged record header in the middle (an unknown source): the 4 before it.
+        let mut damaged = good.clone();
+        damaged[16 + 4 * record_len + 8] = 99;
+        let mut out = Vec::new();
+        let s = salvage(damaged.as_slice(), &mut out).expect("salvage");
+        assert_eq!(s.records, 4);
+        assert_eq!(reads(&out), reads(&good)[..4].to_vec());
+        // Nothing to salvage without a header.
+        assert!(salvage(&b"NOTACAPTURE....."[..], Vec::new()).is_err());
+    }
+
+    /// Every record reaches the writer whole, so a buffered file ends on a record boundary at each
+    /// flush of its buffer.
+    #[test]
+    fn each_record_is_one_write() {
+        struct Writes(Vec<usize>);
+        impl Write for Writes {
+            fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+                self.0.push(b.len());
+                Ok(b.len())
+            }
+            fn flush(&mut self) -> io::Result<()> {
+                Ok(())
+            }
+        }
+        let mut w = CaptureWriter::new(Writes(Vec::new())).expect("header");
+        w.write(5, Source::Gps, &[1, 2, 3]).expect("write");
+        w.write(6, Source::Note, &[]).expect("write");
+        let writes = w.finish().expect("finish").0;
+        assert_eq!(
+            &writes[writes.len() - 2..],
+            &[RECORD_HEADER_LEN + 3, RECORD_HEADER_LEN]
+        );
     }
 
     /// The hex bytes of the doc's ```text block that follows `marker`.
