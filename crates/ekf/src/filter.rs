@@ -38,6 +38,8 @@ use heli_model::{Controls, Parameters};
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
 use crate::aids::{self, Source};
+pub use crate::baro_watch::BaroStuckStats;
+use crate::baro_watch::{BaroRun, Verdict};
 use crate::geodesy::{ecef_to_geodetic, LocalNed};
 pub use crate::heading::MagReference;
 use crate::heading::{rotate_heading, FrameFieldMean, ALIGN_SIGMA_RAD};
@@ -179,8 +181,9 @@ struct Node {
     on_ground: bool,
     /// The (notched) IMU sample at `t_s`.
     imu: Option<ImuSample>,
-    /// Aids with `t_s <= t < next.t_s`, in time order, with the outcome of their last fusion.
-    aids: heapless::Vec<(TimedAid, Outcomes), NODE_AIDS>,
+    /// Aids with `t_s <= t < next.t_s`, in time order, with the outcome of their last fusion and,
+    /// for a barometer read-out, its place in its run of identical read-outs (1 for the others).
+    aids: heapless::Vec<(TimedAid, Outcomes, u32), NODE_AIDS>,
     /// Outcome of the IMU update at `t_s` (accelerometer, gyro).
     imu_outcomes: Outcomes,
 }
@@ -228,6 +231,53 @@ struct Aiding {
     gps_correlated_var_m2: f64,
     /// The barometer has been fused (its drift then bounds the height's accuracy).
     baro_fused: bool,
+    /// The barometer is declared stuck now ([`crate::baro_watch`]): the height rests on the GPS.
+    baro_stuck: bool,
+    /// The GPS height's offset from the barometric one, learnt ([`GpsVerticalOffset`]).
+    gps_down_offset: GpsVerticalOffset,
+}
+
+/// The GPS's vertical zero against the barometer's, learnt: the mean of (GPS down − estimated
+/// down) over the fixes filed while the barometer is fused and not stuck (the first fix excepted:
+/// the local frame is placed so that it lands on the estimate), as a running mean up to
+/// [`GPS_OFFSET_MAX_FIXES`] fixes and an exponential one after. Subtracted from every fix's down
+/// coordinate, so that the GPS height agrees with the barometric one on average and one fix's
+/// error (the first's, several metres) is not a permanent offset between them.
+#[derive(Debug, Clone, Copy, Default)]
+struct GpsVerticalOffset {
+    mean_m: f64,
+    /// Fixes averaged (capped at [`GPS_OFFSET_MAX_FIXES`]).
+    n: u32,
+    /// Time of the first and the last fix averaged, s.
+    span_s: Option<(f64, f64)>,
+}
+
+/// Fixes after which the GPS vertical offset's mean becomes an exponential one (5 min at 4 Hz):
+/// it then follows the barometer's slow drift against the GPS with a 5 min time constant.
+pub const GPS_OFFSET_MAX_FIXES: u32 = 1200;
+
+/// Correlation time assumed for the GPS position error, s (the receiver's error is correlated over
+/// tens of seconds; the simulator's: 30 s): a mean over T seconds of fixes has σ² ≈ σ²·τ/T.
+pub const GPS_ERROR_CORRELATION_S: f64 = 30.0;
+
+impl GpsVerticalOffset {
+    fn add(&mut self, sample_m: f64, t_s: f64) {
+        if !sample_m.is_finite() || !t_s.is_finite() {
+            return;
+        }
+        self.n = (self.n + 1).min(GPS_OFFSET_MAX_FIXES);
+        self.mean_m += (sample_m - self.mean_m) / f64::from(self.n);
+        self.span_s = Some(self.span_s.map_or((t_s, t_s), |(a, _)| (a, t_s)));
+    }
+
+    /// Variance of the learnt offset over that of one fix's vertical error: 1 with nothing learnt
+    /// (the first fix's own error is the zero), τ/T after T seconds of learning.
+    fn variance_ratio(&self) -> f64 {
+        match self.span_s {
+            Some((a, b)) if b > a => (GPS_ERROR_CORRELATION_S / (b - a)).min(1.0),
+            _ => 1.0,
+        }
+    }
 }
 
 /// pAcc² over one horizontal axis's error variance: pAcc is a 3D figure, σ_v = 1.5 σ_h.
@@ -274,6 +324,9 @@ pub struct Filter {
     /// The measured field in the filter's frame, while the heading is unknown.
     frame_field: FrameFieldMean,
     heading: HeadingStatus,
+    /// The run of identical barometer read-outs ([`crate::baro_watch`]).
+    baro_run: BaroRun,
+    baro_stuck_stats: BaroStuckStats,
 }
 
 /// Consecutive bit-identical gyro samples after which the gyro is declared stuck (0.2 s at 75 Hz):
@@ -304,6 +357,8 @@ impl Filter {
             gyro_failures: 0,
             lin: Linearisation::empty(),
             frame_field: FrameFieldMean::default(),
+            baro_run: BaroRun::default(),
+            baro_stuck_stats: BaroStuckStats::default(),
             heading: HeadingStatus {
                 site_field: match cfg.mag_reference {
                     MagReference::Fixed(field_ned_t) => Some(SiteField {
@@ -324,6 +379,8 @@ impl Filter {
                 mag_reference: None,
                 gps_correlated_var_m2: 0.0,
                 baro_fused: false,
+                baro_stuck: false,
+                gps_down_offset: GpsVerticalOffset::default(),
                 cfg,
             },
         }
@@ -380,6 +437,48 @@ impl Filter {
         self.gyro_failures
     }
 
+    /// Whether the barometer is declared stuck now ([`crate::baro_watch`]): its read-outs are not
+    /// fused until a different one arrives, and the height rests on the GPS.
+    pub fn baro_stuck(&self) -> bool {
+        self.baro_run.stuck
+    }
+
+    /// What the filter did about stuck barometer read-outs.
+    pub fn baro_stuck_stats(&self) -> &BaroStuckStats {
+        &self.baro_stuck_stats
+    }
+
+    /// The GPS height's learnt offset from the barometric one (subtracted from each fix's down
+    /// coordinate), m, and the fixes it was learnt from.
+    pub fn gps_down_offset(&self) -> (f64, u32) {
+        let o = &self.aiding.gps_down_offset;
+        (o.mean_m, o.n)
+    }
+
+    /// Declares the barometer stuck from `t_s` on, for a detector outside the filter: every
+    /// barometer read-out in the history at or after `t_s` is taken back (the filter replays from
+    /// the earliest one, their counts moved to [`BaroStuckStats::excluded`]), and none is fused
+    /// until a read-out different from the last one arrives. Returns how many were taken back
+    /// (read-outs older than the history cannot be). The filter runs its own detector on every
+    /// read-out; this is for one that sees what it cannot (the raw words, say).
+    pub fn reject_baro_since(&mut self, t_s: f64) -> u64 {
+        if !t_s.is_finite() || self.baro_run.value.is_nan() {
+            return 0;
+        }
+        let before = self.baro_stuck_stats.taken_back;
+        if !self.baro_run.stuck {
+            self.baro_run.stuck = true;
+            self.aiding.baro_stuck = true;
+            self.baro_stuck_stats.episodes += 1;
+            self.baro_stuck_stats.last_run_start_s = Some(t_s);
+            self.baro_stuck_stats.last_declared_s = self.time_s();
+        }
+        if let Some(k) = self.take_back_baro(t_s, None) {
+            self.replay_from(k);
+        }
+        self.baro_stuck_stats.taken_back - before
+    }
+
     /// Times A = ∂F/∂X has been evaluated: once per integrated IMU interval (an interval split by
     /// an aid holds its A: [`Linearisation`]), replayed intervals included.
     pub fn linearisations(&self) -> u64 {
@@ -408,14 +507,25 @@ impl Filter {
     /// (5 % worse horizontally). So the *reported* σ is that of a consider filter: P plus the
     /// variance of the unestimated correlated errors (GPS: the horizontal share of the last fused
     /// fix's pAcc; barometer: `baro_drift_sigma_m`, once fused), and the gains stay the filter's.
+    /// Without a working barometer (none fused yet, or declared stuck) the height is the GPS's:
+    /// its vertical correlated error (1.5 × the horizontal share) is added, with that of the zero
+    /// it is measured from ([`Filter::gps_down_offset`]: τ/T of it after T s of learning against
+    /// the barometer, τ = [`GPS_ERROR_CORRELATION_S`]; all of it when nothing was learnt).
     pub fn ned_sigmas(&self) -> crate::uncertainty::NedSigmas {
         let mut sig = crate::uncertainty::ned_sigmas(&self.est.x, self.est.p.current());
         let a = &self.aiding;
         for k in 0..2 {
             sig.position_m[k] = sig.position_m[k].hypot(a.gps_correlated_var_m2.sqrt());
         }
-        if a.baro_fused {
+        if a.baro_fused && !a.baro_stuck {
             sig.position_m[2] = sig.position_m[2].hypot(a.cfg.baro_drift_sigma_m);
+        } else {
+            // The height rests on the GPS: its vertical correlated error (1.5 × the horizontal
+            // share), now and in the zero it is measured from (the learnt offset's mean, or the
+            // first fix's own error when nothing was learnt).
+            let v = a.gps_correlated_var_m2 * 1.5 * 1.5;
+            let zero = a.gps_down_offset.variance_ratio();
+            sig.position_m[2] = (sig.position_m[2].powi(2) + v * (1.0 + zero)).sqrt();
         }
         sig
     }
@@ -499,6 +609,10 @@ impl Filter {
             self.add_aids(aids.iter());
             return;
         }
+        if let Some(t_prev) = self.time_s() {
+            let (x, p) = (&self.est.x, self.est.p.current());
+            self.baro_run.advance(x, p, t_s - t_prev);
+        }
         if let Some(last) = self.history.back_mut() {
             // The inputs reported now are the ones applied over the interval just ended.
             last.controls = controls;
@@ -523,7 +637,7 @@ impl Filter {
         let from_t = match earliest {
             Some(k) => self.replay_from(k),
             None => self.history.back().map_or(t_s, |n| {
-                n.aids.last().map_or(n.t_s, |(a, _)| a.t_s.max(n.t_s))
+                n.aids.last().map_or(n.t_s, |(a, _, _)| a.t_s.max(n.t_s))
             }),
         };
         if let Some(last) = self.history.back() {
@@ -755,15 +869,45 @@ impl Filter {
             }
             let t = aid.t_s.min(now);
             let found = self.history.iter().rposition(|n| n.t_s <= t);
+            let mut repeats = 1;
+            match aid.aid {
+                Aid::Baro(alt_m) => {
+                    let on_ground = found
+                        .and_then(|k| self.history.get(k))
+                        .is_none_or(|n| n.on_ground);
+                    match self.watch_baro(alt_m, t, on_ground) {
+                        Verdict::Fuse => repeats = self.baro_run.count.max(1),
+                        Verdict::Exclude => continue,
+                        Verdict::Declare => {
+                            if let Some(k) = self.declare_baro_stuck(t) {
+                                earliest = Some(earliest.map_or(k, |e| e.min(k)));
+                            }
+                            continue;
+                        }
+                    }
+                }
+                Aid::Gps {
+                    ecef_m,
+                    p_acc_m,
+                    fix_ok,
+                    ..
+                } => {
+                    if let Some(k) = found.filter(|&k| k >= kept_from) {
+                        self.learn_gps_offset(ecef_m, p_acc_m, fix_ok, t, k);
+                    }
+                }
+                Aid::Mag(_) => {}
+            }
             let filed = found.filter(|&k| k >= kept_from).filter(|&k| {
                 let node = &mut self.history[k];
-                let at = node.aids.partition_point(|(a, _)| a.t_s <= t);
+                let at = node.aids.partition_point(|(a, _, _)| a.t_s <= t);
                 let entry = (
                     TimedAid {
                         t_s: t,
                         aid: aid.aid,
                     },
                     [None, None],
+                    repeats,
                 );
                 node.aids.insert(at, entry).is_ok() // full: dropped, as too old
             });
@@ -782,6 +926,113 @@ impl Filter {
             earliest = Some(earliest.map_or(k, |e| e.min(k)));
         }
         earliest
+    }
+
+    /// Passes one barometer read-out through the stuck watch; counts what it excludes.
+    fn watch_baro(&mut self, alt_m: f64, t_s: f64, on_ground: bool) -> Verdict {
+        let verdict = self.baro_run.observe(alt_m, t_s, on_ground);
+        self.aiding.baro_stuck = self.baro_run.stuck;
+        if verdict != Verdict::Fuse {
+            self.baro_stuck_stats.excluded += 1;
+        }
+        verdict
+    }
+
+    /// The run of identical read-outs is a frozen barometer (declared at the read-out at `t_s`):
+    /// takes back its read-outs in the history; where the run began before the history, raises
+    /// the height's variance at the replay's start by the estimated displacement over the part
+    /// that cannot be taken back. Returns the node to replay from.
+    fn declare_baro_stuck(&mut self, t_s: f64) -> Option<usize> {
+        let run = self.baro_run;
+        let st = &mut self.baro_stuck_stats;
+        st.episodes += 1;
+        st.last_run_start_s = Some(run.first_t_s);
+        st.last_declared_s = Some(t_s);
+        let before = st.taken_back;
+        let k = self.take_back_baro(run.first_t_s, Some(run.value));
+        let found = self.baro_stuck_stats.taken_back - before;
+        // The run's read-outs before this one that the history no longer holds (were fused).
+        let beyond = u64::from(run.count.saturating_sub(1)).saturating_sub(found);
+        self.baro_stuck_stats.beyond_history += beyond;
+        let k = k.unwrap_or(0);
+        if beyond > 0 {
+            // What the vertical motion since node k accounts for of the run's; the rest happened
+            // before it, while the frozen read-outs still held the height.
+            let mut within = 0.0;
+            for i in k..self.history.len() {
+                let node = &self.history[i];
+                let t_next = self.history.get(i + 1).map_or(t_s, |n| n.t_s);
+                let (v_d, _) = crate::baro_watch::vertical_velocity(&node.x, &node.p);
+                let dt = t_next - node.t_s;
+                if v_d.is_finite() && dt.is_finite() && dt > 0.0 {
+                    within += v_d * dt;
+                }
+            }
+            let missed = run.motion_m - within;
+            if let Some(node) = self.history.get_mut(k) {
+                if missed.is_finite() {
+                    node.p[(s::Z, s::Z)] += missed * missed;
+                }
+            }
+        }
+        (!self.history.is_empty()).then_some(k)
+    }
+
+    /// Removes from the history every barometer read-out at or after `from_t_s` (equal to `value`
+    /// when given), its outcome taken out of the counters; returns the earliest node touched.
+    fn take_back_baro(&mut self, from_t_s: f64, value: Option<f64>) -> Option<usize> {
+        let mut earliest = None;
+        for k in 0..self.history.len() {
+            let mut j = 0;
+            while j < self.history[k].aids.len() {
+                let (a, out, _) = self.history[k].aids[j];
+                let frozen = match a.aid {
+                    Aid::Baro(v) => {
+                        a.t_s >= from_t_s && value.is_none_or(|x| x.to_bits() == v.to_bits())
+                    }
+                    _ => false,
+                };
+                if !frozen {
+                    j += 1;
+                    continue;
+                }
+                self.history[k].aids.remove(j);
+                self.record(&out, &[None, None]);
+                let st = &mut self.baro_stuck_stats;
+                st.taken_back += 1;
+                st.excluded += 1;
+                earliest.get_or_insert(k);
+            }
+        }
+        earliest
+    }
+
+    /// Learns the GPS's vertical offset from a fix filed into node `k` while the barometer is
+    /// fused and not stuck ([`GpsVerticalOffset`]).
+    fn learn_gps_offset(
+        &mut self,
+        ecef_m: Vector3<f64>,
+        p_acc_m: f64,
+        fix_ok: bool,
+        t: f64,
+        k: usize,
+    ) {
+        let a = &mut self.aiding;
+        let accurate = p_acc_m <= a.cfg.gps_max_p_acc_m; // false for NaN
+        if !a.baro_fused || a.baro_stuck || !fix_ok || !accurate {
+            return;
+        }
+        let (Some(frame), Some(node)) = (a.gps_frame, self.history.get(k)) else {
+            return;
+        };
+        let sample = frame.position(ecef_m).z - node.x.0[s::Z];
+        // A glitch (gated by the filter) is not learnt from.
+        let o = &mut a.gps_down_offset;
+        let sigma = p_acc_m.max(a.cfg.gps_pos_sigma_min_m);
+        if o.n >= 4 && (sample - o.mean_m).abs() > 5.0 * sigma {
+            return;
+        }
+        o.add(sample, t);
     }
 
     /// The barometer's vertical reference is the ground's altitude (the frame's z = 0 is the
@@ -823,12 +1074,12 @@ impl Filter {
             t = self.history[i].t_s;
             self.lin.clear(); // a new interval: linearised at its first sub-step
             for j in 0..self.history[i].aids.len() {
-                let (aid, old) = self.history[i].aids[j];
+                let (aid, old, repeats) = self.history[i].aids[j];
                 let (cfg, q, node) = (&self.aiding.cfg, &self.q_density, &self.history[i]);
                 let (x, p) = (&mut self.est.x, self.est.p.current_mut());
                 Self::predict_node(cfg, q, &mut self.lin, x, p, node, t, aid.t_s);
                 t = aid.t_s;
-                let new = self.aiding.fuse_aid(&mut self.est, &aid.aid);
+                let new = self.aiding.fuse_aid(&mut self.est, &aid.aid, repeats);
                 self.record(&old, &new);
                 self.history[i].aids[j].1 = new;
             }
@@ -990,8 +1241,9 @@ impl Aiding {
         out
     }
 
-    /// Fuses one aid into the estimate at the state's current time.
-    fn fuse_aid(&mut self, est: &mut Estimate, aid: &Aid) -> Outcomes {
+    /// Fuses one aid into the estimate at the state's current time. `repeats`: a barometer
+    /// read-out's place in its run of identical read-outs (1: it differs from the one before).
+    fn fuse_aid(&mut self, est: &mut Estimate, aid: &Aid, repeats: u32) -> Outcomes {
         let x = &est.x;
         match *aid {
             Aid::Mag(m_b) => {
@@ -1013,7 +1265,14 @@ impl Aiding {
                 let reference = *self.baro_reference_m.get_or_insert(alt_m + x.0[s::Z]);
                 let (y, c) = aids::baro(x);
                 let nu = SVector::<f64, 1>::new(alt_m - reference - y[0]);
-                let r = SVector::<f64, 1>::new(self.cfg.baro_sigma_m.powi(2));
+                // The k-th identical read-out of a run weighs 1/k: a repeated value repeats its
+                // quantisation error (a calm device's, or a frozen one's), it is not new
+                // information, and n repeats together weigh as ln n read-outs, not n. So a run
+                // does not pin the height against what the model and the GPS say while the stuck
+                // watch gathers its evidence ([`crate::baro_watch`]).
+                let r = SVector::<f64, 1>::new(
+                    self.cfg.baro_sigma_m.powi(2) * f64::from(repeats.max(1)),
+                );
                 let gate = self.gate(Source::Baro, 1);
                 let out = fuse_buffered(&mut est.x.0, &mut est.p, &nu, &c, &r, gate);
                 if matches!(out, Outcome::Fused { .. }) {
@@ -1044,7 +1303,8 @@ impl Aiding {
                     return [None, None];
                 };
                 let x = &est.x;
-                let pos = frame.position(ecef_m);
+                let mut pos = frame.position(ecef_m);
+                pos.z -= self.gps_down_offset.mean_m;
                 let vel = frame.velocity(ecef_vel_mps);
                 let sp = p_acc_m.max(self.cfg.gps_pos_sigma_min_m);
                 let sv = s_acc_mps.max(self.cfg.gps_vel_sigma_min_mps);

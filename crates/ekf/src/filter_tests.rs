@@ -669,3 +669,219 @@ fn a_fix_without_a_date_leaves_the_heading_unknown() {
         Some(crate::site::SiteError::InvalidTime)
     );
 }
+
+/// A flight for the stuck-barometer tests, in the filter's own frame (the take-off point at 0, the
+/// first fix's position): 5 s on the gear, a climb at 0.5 m/s to 5 m, hover; from `climb_s` on a
+/// second climb at 0.5 m/s for 10 s (1 s ramps at 0.5 m/s²), then hover. The kinematic filter with
+/// a perfect IMU; a barometer every 4th step (18.75 Hz) with `baro_noise_m` of white noise,
+/// quantised to [`crate::baro_watch::BARO_QUANTUM_M`], its read-out frozen from `freeze_s` on; GPS
+/// at 3.75 Hz (every 20th step), 150 ms late, with 0.5 m of white noise per axis (pAcc 2.5 m), the
+/// first fix `first_fix_up_m` too high. Returns the filter, the read-outs given and the true
+/// heights (up) per step.
+struct BaroFlight {
+    filter: Filter,
+    baro_given: u64,
+    /// (t, true height up, estimated height up, reported σ_d) per step.
+    track: Vec<(f64, f64, f64, f64)>,
+}
+
+fn baro_flight(
+    duration_s: f64,
+    freeze_s: f64,
+    climb_s: f64,
+    baro_noise_m: f64,
+    first_fix_up_m: f64,
+    seed: u64,
+) -> BaroFlight {
+    let cfg = EkfConfig {
+        init_samples: 1,
+        ..EkfConfig::paper_defaults(ProcessModel::Kinematic)
+    };
+    let mut filter = Filter::new(cfg);
+    let frame = LocalNed::new(origin_ecef());
+    let g = Parameters::paper_airframe().g;
+    let q = crate::baro_watch::BARO_QUANTUM_M;
+    // Vertical acceleration (down) of the profile at t.
+    let accel_d = |t: f64| -> f64 {
+        let ramp = |start: f64| {
+            if (start..start + 1.0).contains(&t) {
+                -0.5
+            } else if (start + 10.0..start + 11.0).contains(&t) {
+                0.5
+            } else {
+                0.0
+            }
+        };
+        ramp(5.0) + ramp(climb_s)
+    };
+    let mut noise = Gauss(seed);
+    let (mut z, mut vz) = (0.0, 0.0); // true down position and velocity
+    let mut frozen: Option<f64> = None;
+    let mut gps_fixes = 0;
+    let mut out = BaroFlight {
+        filter: Filter::new(EkfConfig::paper_defaults(ProcessModel::Kinematic)),
+        baro_given: 0,
+        track: Vec::new(),
+    };
+    let mut history: Vec<(f64, f64, f64)> = Vec::new(); // (t, z, vz) per step, for late aids
+    for k in 0..(duration_s / DT) as usize {
+        let t = k as f64 * DT;
+        let a = accel_d(t);
+        history.push((t, z, vz));
+        let at = |t_m: f64| {
+            history
+                .iter()
+                .rev()
+                .find(|h| h.0 <= t_m)
+                .copied()
+                .unwrap_or((0.0, 0.0, 0.0))
+        };
+        let mut aids = Vec::new();
+        if k % 4 == 0 && t > 0.1 {
+            let t_m = t - 0.05;
+            let (_, z_m, _) = at(t_m);
+            let healthy = (((-z_m) + baro_noise_m * noise.normal()) / q).round() * q + 100.0;
+            let alt = if t_m >= freeze_s {
+                *frozen.get_or_insert(healthy)
+            } else {
+                healthy
+            };
+            out.baro_given += 1;
+            aids.push(TimedAid {
+                t_s: t_m,
+                aid: Aid::Baro(alt),
+            });
+        }
+        if k % 20 == 0 && t > 0.2 {
+            let t_m = t - 0.15;
+            let (_, z_m, vz_m) = at(t_m);
+            let bias = if gps_fixes == 0 { -first_fix_up_m } else { 0.0 };
+            gps_fixes += 1;
+            let pos = Vector3::new(
+                0.5 * noise.normal(),
+                0.5 * noise.normal(),
+                z_m + bias + 0.5 * noise.normal(),
+            );
+            aids.push(TimedAid {
+                t_s: t_m,
+                aid: Aid::Gps {
+                    ecef_m: frame.to_ecef(pos),
+                    ecef_vel_mps: frame.velocity_to_ecef(Vector3::new(0.0, 0.0, vz_m)),
+                    p_acc_m: 2.5,
+                    s_acc_mps: 0.2,
+                    fix_ok: true,
+                    time: None,
+                },
+            });
+        }
+        let imu = ImuSample {
+            f_b_mps2: Vector3::new(0.0, 0.0, a - g),
+            omega_b_radps: Vector3::zeros(),
+        };
+        filter.step(t, Controls::default(), t < 5.0, Some(imu), &aids);
+        z += vz * DT + 0.5 * a * DT * DT;
+        vz += a * DT;
+        out.track.push((
+            t,
+            -history[k].1,
+            -filter.state().position().z,
+            filter.ned_sigmas().position_m[2],
+        ));
+    }
+    out.filter = filter;
+    out
+}
+
+/// The barometer's read-outs the filter accounted for: fused, gated, invalid, too old, excluded.
+fn baro_accounted(f: &Filter) -> u64 {
+    let b = f.stats()[Source::Baro.index()];
+    b.fused + b.gated + b.invalid + b.too_old + f.baro_stuck_stats().excluded
+}
+
+#[test]
+fn a_barometer_frozen_before_a_climb_is_declared_and_its_read_outs_taken_back() {
+    // Frozen at 40 s in hover; the climb begins at 42 s.
+    let f = baro_flight(120.0, 40.0, 42.0, 0.3, 0.0, 3);
+    let st = *f.filter.baro_stuck_stats();
+    println!("{st:?}");
+    assert_eq!(st.episodes, 1, "{st:?}");
+    assert!(f.filter.baro_stuck());
+    let declared = st.last_declared_s.expect("declared");
+    // The run began at the last read-out before the freeze, or earlier if it already repeated.
+    let start = st.last_run_start_s.expect("run");
+    assert!((38.0..40.0).contains(&start), "{st:?}");
+    // Two steps (1.68 m) of climb: 0.25 m over the 1 s ramp, then 0.5 m/s: 3.86 s after the climb
+    // began (measured 3.87 s: the repeats weigh 1/k, so the frozen read-outs hardly drag the
+    // estimate's climb).
+    println!("declared {:.2} s after the climb began", declared - 42.0);
+    assert!((45.8..46.0).contains(&declared), "{st:?}");
+    // Every read-out of the run is accounted for once: in the history (taken back) or older
+    // (kept, counted beyond the history), the rest excluded on arrival.
+    let after = (f.baro_given as f64 - 1.0 - (declared / (4.0 * DT)).floor()) as u64;
+    assert!(
+        st.taken_back >= 8 && st.taken_back <= 12,
+        "0.6 s of history: {st:?}"
+    );
+    assert!(
+        st.excluded >= st.taken_back + after - 1,
+        "{st:?} after {after}"
+    );
+    assert_eq!(baro_accounted(&f.filter), f.baro_given);
+    // The height rests on the GPS from then on, within its noise, and the reported σ covers it.
+    let tail: Vec<_> = f.track.iter().filter(|r| r.0 > 80.0).collect();
+    let worst = tail.iter().map(|r| (r.1 - r.2).abs()).fold(0.0, f64::max);
+    let covered = tail
+        .iter()
+        .filter(|r| (r.1 - r.2).abs() <= 2.0 * r.3)
+        .count();
+    println!(
+        "after 80 s: worst height error {worst:.2} m, 2σ coverage {:.1} %",
+        100.0 * covered as f64 / tail.len() as f64
+    );
+    assert!(worst < 1.0, "{worst}");
+    assert_eq!(covered, tail.len());
+}
+
+#[test]
+fn a_calm_barometer_repeating_in_hover_is_never_declared_stuck() {
+    // Noise-free: the read-out repeats for ever in the hover (5-40 s and 52 s on), and changes in
+    // the climbs.
+    for seed in 1..=4 {
+        let f = baro_flight(120.0, f64::INFINITY, 40.0, 0.0, 0.0, seed);
+        assert_eq!(
+            f.filter.baro_stuck_stats(),
+            &BaroStuckStats::default(),
+            "seed {seed}"
+        );
+        assert_eq!(baro_accounted(&f.filter), f.baro_given);
+    }
+}
+
+#[test]
+fn a_first_fix_7_m_off_does_not_offset_the_height_after_a_barometer_loss() {
+    // The first fix 7 m too high, the later ones unbiased; the barometer frozen from 40 s, the
+    // climb from 42 s. The GPS vertical zero is learnt against the barometer over 40 s.
+    let f = baro_flight(160.0, 40.0, 42.0, 0.3, 7.0, 5);
+    let (offset, n) = f.filter.gps_down_offset();
+    println!("learnt GPS down offset {offset:.2} m from {n} fixes");
+    assert!((offset - 7.0).abs() < 0.3, "{offset}");
+    let tail: Vec<_> = f.track.iter().filter(|r| r.0 > 100.0).collect();
+    let mean = tail.iter().map(|r| r.2 - r.1).sum::<f64>() / tail.len() as f64;
+    let worst = tail.iter().map(|r| (r.1 - r.2).abs()).fold(0.0, f64::max);
+    println!("height error after 100 s: mean {mean:.2} m, worst {worst:.2} m");
+    // Within the GPS's noise (0.5 m white per fix), not 7 m off.
+    assert!(mean.abs() < 0.5 && worst < 1.0, "{mean} {worst}");
+}
+
+#[test]
+fn an_outside_detector_takes_the_barometer_back_from_a_time() {
+    let mut f = baro_flight(30.0, f64::INFINITY, 100.0, 0.3, 0.0, 2);
+    let t = f.filter.time_s().expect("time");
+    let before = baro_accounted(&f.filter);
+    let taken = f.filter.reject_baro_since(t - 0.3);
+    // 0.3 s at 18.75 Hz: 5 or 6 read-outs.
+    assert!((5..=6).contains(&taken), "{taken}");
+    assert!(f.filter.baro_stuck());
+    assert_eq!(baro_accounted(&f.filter), before);
+    assert_eq!(f.filter.baro_stuck_stats().episodes, 1);
+}

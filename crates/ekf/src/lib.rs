@@ -2,6 +2,7 @@
 #![deny(missing_docs)]
 
 pub mod aids;
+pub mod baro_watch;
 pub mod filter;
 pub mod geodesy;
 pub mod heading;
