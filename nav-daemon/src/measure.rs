@@ -88,23 +88,25 @@ pub struct FrameInput {
     pub imu_gap: bool,
 }
 
-/// Consecutive bit-identical barometer read-outs (D1 and D2) after which the barometer is declared
-/// stuck, in flight: 5 s at the firmware's 18 Hz pressure rate (`firmware_mcu::baro`: of its 20 Hz
-/// ticks, one in ten converts D2, which therefore repeats between its own 2 Hz conversions; D1 carries
-/// the test).
+/// Consecutive bit-identical barometer read-outs (D1 and D2) in flight from which the measurement
+/// layer counts the barometer as stuck by its raw words: 5 s at the firmware's 18 Hz pressure rate
+/// (`firmware_mcu::baro`: of its 20 Hz ticks, one in ten converts D2, which therefore repeats
+/// between its own 2 Hz conversions; D1 carries the test). The filter applies the same rule to the
+/// read-outs' altitudes, and a sooner one where the estimate says the height changed
+/// (`heli_ekf::baro_watch`): it decides what is fused.
 ///
 /// *Why it is needed*: the MCU reads the MS5534 by commanding a conversion and clocking out the
 /// result; a device that stopped converting (or a bus that returns the last latched words) yields
-/// read-outs that are well-formed, in range and fresh, only frozen. The filter would fuse them as
-/// good, and no innovation gate sees them: the filter's own height follows the frozen one, which is
-/// wrong by every metre climbed since it froze.
+/// read-outs that are well-formed, in range and fresh, only frozen. No innovation gate sees them:
+/// the filter's own height follows the frozen one, which is wrong by every metre climbed since it
+/// froze.
 ///
-/// *Why these words and this length*: one D1 count is about 0.09 mbar (0.75 m), so a working sensor
-/// in flight, with the rotor's downwash and the helicopter's own motion on its port, does not repeat
-/// D1 and D2 exactly for 5 s; on the skids in still air it may, so the rule is not applied on the
-/// ground (the filter's ground constraint holds the height there anyway). The first different
-/// read-out ends the episode.
-pub const BARO_STUCK_SAMPLES: u32 = 90;
+/// *Why the read-outs are passed on*: the filter, which has the vertical motion, declares such a
+/// run sooner when the helicopter climbs or descends, and takes back the frozen read-outs it
+/// already fused (its history); it needs to see them for that, and to see the first different one
+/// that ends the episode. This watch counts ([`MeasureStats::baro_stuck`]) what the raw words say,
+/// for the health line and the reports.
+pub const BARO_STUCK_SAMPLES: u32 = heli_ekf::baro_watch::BARO_STUCK_READOUTS;
 
 /// What the measurement layer refused to pass on, and why (the daemon reports these; the MCU's own
 /// counters are in the frames' multiplexed slot).
@@ -117,9 +119,11 @@ pub struct MeasureStats {
     /// Fresh barometer read-outs `ms5534::measure` refused (stuck 0x0000/0xFFFF word, temperature or
     /// pressure outside the sensor's range).
     pub baro_rejected: u64,
-    /// Fresh barometer read-outs not fused because the barometer was stuck ([`BARO_STUCK_SAMPLES`]).
+    /// Fresh barometer read-outs of a run of [`BARO_STUCK_SAMPLES`] or more identical raw words in
+    /// flight, from the one that completed it (passed on: the filter, which ran the same rule on
+    /// them and a sooner one, excludes them: `heli_ekf::filter::BaroStuckStats`).
     pub baro_stuck: u64,
-    /// Times the barometer was declared stuck.
+    /// Times the raw words were found stuck.
     pub baro_stuck_episodes: u64,
 }
 
@@ -148,11 +152,11 @@ struct BaroWatch {
 }
 
 impl BaroWatch {
-    /// Takes one fresh read-out; whether it may be fused. Counts a new episode in `stats`. Only
+    /// Takes one fresh read-out; whether its raw words are stuck. Counts a new episode in `stats`. Only
     /// read-outs in flight count: a barometer frozen before the lift-off is declared after
     /// [`BARO_STUCK_SAMPLES`] read-outs in flight, like one that froze in flight. A declared episode
     /// lasts, on the ground as well, until a different read-out arrives.
-    fn admit(&mut self, words: (u16, u16), on_ground: bool, stats: &mut MeasureStats) -> bool {
+    fn watch(&mut self, words: (u16, u16), on_ground: bool, stats: &mut MeasureStats) -> bool {
         let same = self.last == Some(words);
         self.last = Some(words);
         if !same {
@@ -170,7 +174,7 @@ impl BaroWatch {
         if self.stuck {
             stats.baro_stuck += 1;
         }
-        !self.stuck
+        self.stuck
     }
 }
 
@@ -207,8 +211,9 @@ impl Measure {
         self.stats
     }
 
-    /// Whether the barometer is stuck now (its last [`BARO_STUCK_SAMPLES`] read-outs in flight were
-    /// identical): its read-outs are not fused until a different one arrives.
+    /// Whether the barometer's raw words are stuck now (its last [`BARO_STUCK_SAMPLES`] read-outs in
+    /// flight were identical), until a different one arrives. (The filter's own verdict, sooner in
+    /// a climb: `Filter::baro_stuck`.)
     pub fn baro_stuck(&self) -> bool {
         self.baro_watch.stuck
     }
@@ -289,9 +294,12 @@ impl Measure {
                     }
                 },
             };
-            // Only valid read-outs reach the watch; a stuck one is refused there.
+            // Only valid read-outs reach the watch, which counts; the filter decides
+            // (`heli_ekf::baro_watch`).
+            if reading.is_some() {
+                self.baro_watch.watch((d1, d2), on_ground, &mut self.stats);
+            }
             let alt = reading
-                .filter(|_| self.baro_watch.admit((d1, d2), on_ground, &mut self.stats))
                 .and_then(|r| ms5534::altitude_m(r.pressure_pa(), self.cfg.baro_reference_pa));
             if let Some(alt) = alt {
                 push(
@@ -422,7 +430,7 @@ mod tests {
         assert!(!measure.baro_stuck());
     }
 
-    /// Feeds `n` read-outs to `watch`; how many were admitted.
+    /// Feeds `n` read-outs to `watch`; how many it did not find stuck.
     fn feed(
         watch: &mut BaroWatch,
         stats: &mut MeasureStats,
@@ -431,7 +439,7 @@ mod tests {
         on_ground: bool,
     ) -> u32 {
         (0..n)
-            .map(|k| u32::from(watch.admit(words(k), on_ground, stats)))
+            .map(|k| u32::from(!watch.watch(words(k), on_ground, stats)))
             .sum()
     }
 
@@ -450,7 +458,7 @@ mod tests {
         assert!(w.stuck);
         assert_eq!((st.baro_stuck, st.baro_stuck_episodes), (50, 1));
         // One different read-out ends the episode; it is fused, and so are the next ones.
-        assert!(w.admit((30_001, 28_000), false, &mut st));
+        assert!(!w.watch((30_001, 28_000), false, &mut st));
         assert!(!w.stuck);
         assert_eq!(
             feed(
@@ -482,10 +490,10 @@ mod tests {
             BARO_STUCK_SAMPLES - 1
         );
         assert_eq!(st.baro_stuck_episodes, 0);
-        assert!(!w.admit((30_000, 28_000), false, &mut st));
+        assert!(w.watch((30_000, 28_000), false, &mut st));
         assert_eq!((st.baro_stuck, st.baro_stuck_episodes), (1, 1));
         // Back on the ground, still frozen: the episode goes on (the device has not recovered).
-        assert!(!w.admit((30_000, 28_000), true, &mut st));
+        assert!(w.watch((30_000, 28_000), true, &mut st));
     }
 
     #[test]
@@ -499,7 +507,7 @@ mod tests {
             (30_000 + ((x >> 16) % 3) as u16, 28_000)
         };
         let admitted: u32 = (0..20_000)
-            .map(|k| u32::from(w.admit(jitter(k), false, &mut st)))
+            .map(|k| u32::from(!w.watch(jitter(k), false, &mut st)))
             .sum();
         assert_eq!(admitted, 20_000);
         assert_eq!(st, MeasureStats::default());

@@ -223,14 +223,15 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 0
             };
             eprintln!(
-                "nav-daemon: {:.1} frames/s, CRC errors {}, bytes dropped {}, gated {}, barometer out of range {} stuck {}{}, loop {} µs mean {} µs max, heading {}, healthy {}",
+                "nav-daemon: {:.1} frames/s, CRC errors {}, bytes dropped {}, gated {}, barometer out of range {} stuck {} (raw words), {} excluded by the filter{}, loop {} µs mean {} µs max, heading {}, healthy {}",
                 window_frames as f64 / window.as_secs_f64(),
                 stats.crc_errors,
                 stats.bytes_dropped,
                 gated,
                 measured.baro_rejected,
                 measured.baro_stuck,
-                if nav.measure().baro_stuck() { " (now)" } else { "" },
+                nav.filter().baro_stuck_stats().excluded,
+                if nav.filter().baro_stuck() { " (stuck now)" } else { "" },
                 mean,
                 loop_max_us,
                 heading_text(nav.filter().heading_status()),

@@ -26,6 +26,15 @@ use crate::update::Cov;
 /// Identical read-outs below which a run is never declared stuck (1 s at the firmware's 18 Hz).
 pub const BARO_STUCK_MIN_READOUTS: u32 = 18;
 
+/// Identical read-outs in flight after which the barometer is declared stuck whatever the motion
+/// (5 s at the firmware's 18 Hz pressure rate): the rule that catches a device frozen in hover, where
+/// the motion says nothing. One D1 count is about 0.09 mbar (0.75 m), so a working sensor in flight,
+/// with the rotor's downwash and the helicopter's own motion on its port, does not repeat its
+/// read-out for 5 s; on the skids in still air it may, so this rule too is not applied on the
+/// ground. (It was the measurement layer's, on the raw words: `nav-daemon` `measure`, which still
+/// counts such runs, and passes the read-outs on for the filter to exclude and take back.)
+pub const BARO_STUCK_READOUTS: u32 = 90;
+
 /// The MS5534's pressure step (0.1 mbar) as a height near sea level, m: a working device's
 /// read-out changes at least once per this much height change.
 pub const BARO_QUANTUM_M: f64 = 0.84;
@@ -64,6 +73,8 @@ pub(crate) struct BaroRun {
     pub first_t_s: f64,
     /// Read-outs in the run.
     pub count: u32,
+    /// Of those, read-outs in flight since the last one on the ground (the 5 s rule's count).
+    pub flight_count: u32,
     /// Estimated vertical displacement since the run's first read-out (∫ v_d dt, down), m.
     pub motion_m: f64,
     /// Its standard deviation, m (∫ σ_vd dt: the velocity error taken as fully correlated over
@@ -79,6 +90,7 @@ impl Default for BaroRun {
             value: f64::NAN,
             first_t_s: f64::NAN,
             count: 0,
+            flight_count: 0,
             motion_m: 0.0,
             motion_sigma_m: 0.0,
             stuck: false,
@@ -120,18 +132,22 @@ impl BaroRun {
                 value: alt_m,
                 first_t_s: t_s,
                 count: 1,
+                flight_count: u32::from(!on_ground),
                 ..Self::default()
             };
             return Verdict::Fuse;
         }
         self.count = self.count.saturating_add(1);
+        self.flight_count = match on_ground {
+            true => 0,
+            false => self.flight_count.saturating_add(1),
+        };
         if self.stuck {
             return Verdict::Exclude;
         }
-        if !on_ground
-            && self.count >= BARO_STUCK_MIN_READOUTS
-            && self.motion_m.abs() > BARO_STUCK_MOTION_M
-        {
+        let moved =
+            self.count >= BARO_STUCK_MIN_READOUTS && self.motion_m.abs() > BARO_STUCK_MOTION_M;
+        if !on_ground && (moved || self.flight_count >= BARO_STUCK_READOUTS) {
             self.stuck = true;
             return Verdict::Declare;
         }
@@ -160,12 +176,18 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_run_without_motion_is_never_declared() {
+    fn a_run_without_motion_is_declared_after_5_s_in_flight_only() {
         let mut run = BaroRun::default();
         for k in 0..10_000 {
-            assert_eq!(run.observe(3.0, k as f64 / 18.0, false), Verdict::Fuse);
+            assert_eq!(run.observe(3.0, k as f64 / 18.0, true), Verdict::Fuse);
         }
         assert_eq!(run.count, 10_000);
+        // From the lift-off: the 90th read-out in flight.
+        for _ in 1..BARO_STUCK_READOUTS {
+            assert_eq!(run.observe(3.0, 600.0, false), Verdict::Fuse);
+        }
+        assert_eq!(run.observe(3.0, 600.0, false), Verdict::Declare);
+        assert_eq!(run.observe(3.0, 600.0, true), Verdict::Exclude);
     }
 
     #[test]

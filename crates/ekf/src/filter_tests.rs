@@ -800,8 +800,8 @@ fn baro_accounted(f: &Filter) -> u64 {
 
 #[test]
 fn a_barometer_frozen_before_a_climb_is_declared_and_its_read_outs_taken_back() {
-    // Frozen at 40 s in hover; the climb begins at 42 s.
-    let f = baro_flight(120.0, 40.0, 42.0, 0.3, 0.0, 3);
+    // Frozen at 42 s as the climb begins (frozen 2 s before it, the 5 s rule would come first).
+    let f = baro_flight(120.0, 42.0, 42.0, 0.3, 0.0, 3);
     let st = *f.filter.baro_stuck_stats();
     println!("{st:?}");
     assert_eq!(st.episodes, 1, "{st:?}");
@@ -809,7 +809,7 @@ fn a_barometer_frozen_before_a_climb_is_declared_and_its_read_outs_taken_back() 
     let declared = st.last_declared_s.expect("declared");
     // The run began at the last read-out before the freeze, or earlier if it already repeated.
     let start = st.last_run_start_s.expect("run");
-    assert!((38.0..40.0).contains(&start), "{st:?}");
+    assert!((40.0..42.0).contains(&start), "{st:?}");
     // Two steps (1.68 m) of climb: 0.25 m over the 1 s ramp, then 0.5 m/s: 3.86 s after the climb
     // began (measured 3.87 s: the repeats weigh 1/k, so the frozen read-outs hardly drag the
     // estimate's climb).
@@ -843,11 +843,12 @@ fn a_barometer_frozen_before_a_climb_is_declared_and_its_read_outs_taken_back() 
 }
 
 #[test]
-fn a_calm_barometer_repeating_in_hover_is_never_declared_stuck() {
-    // Noise-free: the read-out repeats for ever in the hover (5-40 s and 52 s on), and changes in
-    // the climbs.
+fn a_calm_barometer_repeating_in_a_hover_shorter_than_5_s_is_never_declared_stuck() {
+    // Noise-free: the read-out changes once per 0.84 m step in the climb (5-15 s, 31 read-outs
+    // per step at 0.5 m/s) and repeats in the 4 s hover that follows. (Over 5 s of repeats in
+    // flight the 5 s rule declares it, motion or none: `baro_watch::BARO_STUCK_READOUTS`.)
     for seed in 1..=4 {
-        let f = baro_flight(120.0, f64::INFINITY, 40.0, 0.0, 0.0, seed);
+        let f = baro_flight(19.0, f64::INFINITY, 19.0, 0.0, 0.0, seed);
         assert_eq!(
             f.filter.baro_stuck_stats(),
             &BaroStuckStats::default(),

@@ -84,6 +84,8 @@ pub struct FlightResult {
     pub world: crate::world::World,
     /// How the filter found its heading.
     pub heading: heli_ekf::filter::HeadingStatus,
+    /// What the filter did about a stuck barometer (its own detector: `heli_ekf::baro_watch`).
+    pub baro_stuck: heli_ekf::filter::BaroStuckStats,
 }
 
 /// Why a flight failed.
@@ -525,6 +527,7 @@ pub fn fly(
     Ok(FlightResult {
         filter_stats,
         measure_stats: nav.measure().stats(),
+        baro_stuck: *nav.filter().baro_stuck_stats(),
         frames_sent: vm.frames_sent(),
         frames_decoded: u64::from(decoder.stats().frames),
         crc_errors: decoder.stats().crc_errors,

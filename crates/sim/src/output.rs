@@ -96,6 +96,11 @@ pub fn finish(
         "measure".into(),
         json!({ "imu_missing": m.imu_missing, "baro_uncalibrated": m.baro_uncalibrated, "baro_rejected": m.baro_rejected, "baro_stuck": m.baro_stuck, "baro_stuck_episodes": m.baro_stuck_episodes }),
     );
+    let b = &result.baro_stuck;
+    extra.insert(
+        "filter_baro_stuck".into(),
+        json!({ "episodes": b.episodes, "excluded": b.excluded, "taken_back": b.taken_back, "beyond_history": b.beyond_history, "last_run_start_s": b.last_run_start_s, "last_declared_s": b.last_declared_s }),
+    );
     extra.insert(
         "latency_ms".into(),
         json!({ "p50": number(percentile(lat, 0.5)), "p99": number(percentile(lat, 0.99)) }),
@@ -137,6 +142,18 @@ pub fn finish(
         ));
     }
     table.push_str(&format!("\nmeasure : {}", result.measure_stats));
+    let b = &result.baro_stuck;
+    table.push_str(&format!(
+        "\nfilter baro stuck: {} episodes, {} read-outs excluded ({} taken back, {} fused before the history kept){}",
+        b.episodes,
+        b.excluded,
+        b.taken_back,
+        b.beyond_history,
+        match (b.last_run_start_s, b.last_declared_s) {
+            (Some(a), Some(d)) => format!(", last: frozen from {a:.2} s, declared at {d:.2} s"),
+            _ => String::new(),
+        }
+    ));
     table.push_str(&format!(
         "\nframes: {} sent, {} decoded, {} CRC errors\ntimestamp error: p50 {:.1} µs, p99 {:.1} µs\nlatency IMU → servo: p50 {:.2} ms, p99 {:.2} ms\nwrote report.json, {} plots, truth/estimate/gps/baro CSV, pins.cap, link.cap in {}",
         result.frames_sent,

@@ -123,15 +123,37 @@ fn barometer_failure_keeps_the_altitude_error_within_the_papers_figure() {
         "{:?}",
         m.estimation_error
     );
-    // The daemon declares it stuck once, 5 s (90 read-outs at 18 Hz) after it froze, and fuses none
-    // of the frozen read-outs from then on: 65 s to 100 s, 630 read-outs (a few more when the last
-    // good read-outs before 60 s happened to repeat the frozen words already).
+    // The frozen read-out repeats from the last good one before 60 s; the climb begins at 62 s.
     let st = result.measure_stats;
-    assert_eq!(st.baro_stuck_episodes, 1, "{st:?}");
-    assert!((625..=640).contains(&st.baro_stuck), "{st:?}");
-    // None of them leaks into the filter: the same flight with a working barometer (`forward`, the
+    let b = result.baro_stuck;
+    println!("{st:?}\n{b:?}");
+    // The filter declares it (`heli_ekf::baro_watch`) when the estimated climb over the run of
+    // identical read-outs passes two 0.84 m steps: here at 64.63 s, 2.6 s after the climb began
+    // and 4.75 s (86 read-outs) after the run's first read-out, ahead of the 5 s rule (its 90th
+    // read-out in flight).
+    assert_eq!(b.episodes, 1, "{b:?}");
+    let (start, declared) = (
+        b.last_run_start_s.expect("run"),
+        b.last_declared_s.expect("declared"),
+    );
+    assert!((62.0..65.0).contains(&declared), "{b:?}");
+    assert!((4.7..4.8).contains(&(declared - start)), "{b:?}");
+    // It excludes the read-outs from the declaring one on (to 100 s) and takes back the run's
+    // read-outs still in its 0.6 s history (9: 0.6 s at 18 Hz); the run's 76 older ones had been
+    // fused before the history and are kept (the height's variance raised instead).
+    assert_eq!(
+        (b.excluded, b.taken_back, b.beyond_history),
+        (646, 9, 76),
+        "{b:?}"
+    );
+    // The measurement layer counts the raw words stuck from the 90th identical read-out in flight
+    // (5 s at 18 Hz) on: 65 s to 100 s, 4 read-outs after the filter's declaration. It passes
+    // them on; the filter excludes them.
+    assert_eq!((st.baro_stuck_episodes, st.baro_stuck), (1, 633), "{st:?}");
+    assert_eq!(b.excluded, b.taken_back + 4 + st.baro_stuck, "{b:?} {st:?}");
+    // Nothing is lost or counted twice: the same flight with a working barometer (`forward`, the
     // same seed: the same read-out times) gives the filter exactly the read-outs it fused, gated,
-    // found invalid or too old here, plus those refused as stuck.
+    // found invalid or too old here, plus those it excluded as stuck.
     let ((_, working), _) = run_seed(Scenario::Forward, ProcessModel::Helicopter, 100.0, 1);
     let to_filter = |r: &FlightResult| {
         let (_, fused, gated, invalid, too_old) = r
@@ -143,10 +165,11 @@ fn barometer_failure_keeps_the_altitude_error_within_the_papers_figure() {
         fused + gated + invalid + too_old
     };
     assert_eq!(
-        to_filter(&result) + st.baro_stuck,
+        to_filter(&result) + b.excluded,
         to_filter(&working),
-        "{st:?}"
+        "{b:?}"
     );
+    assert_eq!(working.baro_stuck, heli_ekf::filter::BaroStuckStats::default());
 }
 
 /// Both process models on the same flight: the model-aided one asserted, the baseline printed.
