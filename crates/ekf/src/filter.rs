@@ -1265,13 +1265,16 @@ impl Aiding {
                 let reference = *self.baro_reference_m.get_or_insert(alt_m + x.0[s::Z]);
                 let (y, c) = aids::baro(x);
                 let nu = SVector::<f64, 1>::new(alt_m - reference - y[0]);
-                // The k-th identical read-out of a run weighs 1/k: a repeated value repeats its
-                // quantisation error (a calm device's, or a frozen one's), it is not new
-                // information, and n repeats together weigh as ln n read-outs, not n. So a run
-                // does not pin the height against what the model and the GPS say while the stuck
-                // watch gathers its evidence ([`crate::baro_watch`]).
+                // Beyond 1 s of identical read-outs, the k-th weighs 18/k: a repeated value repeats
+                // its quantisation error (a calm device's, or a frozen one's), it is not new
+                // information. A working MS5534 in flight repeats for up to ~1 s (15 read-outs
+                // seen in the simulator), which keeps its full weight; a frozen run then does not
+                // pin the height against what the model and the GPS say while the stuck watch
+                // gathers its evidence ([`crate::baro_watch`]).
+                let repeats = f64::from(repeats.max(1));
+                let min = f64::from(crate::baro_watch::BARO_STUCK_MIN_READOUTS);
                 let r = SVector::<f64, 1>::new(
-                    self.cfg.baro_sigma_m.powi(2) * f64::from(repeats.max(1)),
+                    self.cfg.baro_sigma_m.powi(2) * (repeats / min).max(1.0),
                 );
                 let gate = self.gate(Source::Baro, 1);
                 let out = fuse_buffered(&mut est.x.0, &mut est.p, &nu, &c, &r, gate);

@@ -810,11 +810,11 @@ fn a_barometer_frozen_before_a_climb_is_declared_and_its_read_outs_taken_back() 
     // The run began at the last read-out before the freeze, or earlier if it already repeated.
     let start = st.last_run_start_s.expect("run");
     assert!((40.0..42.0).contains(&start), "{st:?}");
-    // Two steps (1.68 m) of climb: 0.25 m over the 1 s ramp, then 0.5 m/s: 3.86 s after the climb
-    // began (measured 3.87 s: the repeats weigh 1/k, so the frozen read-outs hardly drag the
-    // estimate's climb).
+    // Two steps (1.68 m) of true climb take 3.86 s (0.25 m over the 1 s ramp, then 0.5 m/s); the
+    // estimate's climb lags it, the frozen read-outs holding it (fully weighted for the first
+    // 18, 18/k after): measured 4.19 s (4.78 s when every repeat had its full weight).
     println!("declared {:.2} s after the climb began", declared - 42.0);
-    assert!((45.8..46.0).contains(&declared), "{st:?}");
+    assert!((45.86..46.4).contains(&declared), "{st:?}");
     // Every read-out of the run is accounted for once: in the history (taken back) or older
     // (kept, counted beyond the history), the rest excluded on arrival.
     let after = (f.baro_given as f64 - 1.0 - (declared / (4.0 * DT)).floor()) as u64;

@@ -169,7 +169,10 @@ fn barometer_failure_keeps_the_altitude_error_within_the_papers_figure() {
         to_filter(&working),
         "{b:?}"
     );
-    assert_eq!(working.baro_stuck, heli_ekf::filter::BaroStuckStats::default());
+    assert_eq!(
+        working.baro_stuck,
+        heli_ekf::filter::BaroStuckStats::default()
+    );
 }
 
 /// Both process models on the same flight: the model-aided one asserted, the baseline printed.
