@@ -36,6 +36,8 @@ struct Flight {
     health: Vec<HealthRow>,
     heading_on_skids_deg: f64,
     lat_deg: f64,
+    /// Times the filter declared the barometer stuck.
+    baro_stuck_episodes: u64,
 }
 
 fn fly_seed(scenario: Scenario, model: ProcessModel, duration_s: f64, seed: u64) -> Flight {
@@ -69,6 +71,7 @@ fn fly_seed(scenario: Scenario, model: ProcessModel, duration_s: f64, seed: u64)
         health,
         heading_on_skids_deg: result.world.heading_rad.to_degrees(),
         lat_deg: result.world.site[0],
+        baro_stuck_episodes: result.baro_stuck.episodes,
     }
 }
 
@@ -145,6 +148,14 @@ fn check_family(scenario: Scenario, duration_s: f64, degraded_from_s: f64, healt
         if let Err(e) = healthy_between(f, until) {
             panic!("{} seed {seed}: {e}", scenario.name());
         }
+        // A working barometer is never declared stuck; the failed one once.
+        let episodes = u64::from(scenario == Scenario::BaroFailure);
+        assert_eq!(
+            f.baro_stuck_episodes,
+            episodes,
+            "{} seed {seed}: barometer declared stuck",
+            scenario.name()
+        );
     }
     let groups = pooled(&flights);
     println!("{}: pooled 2σ coverage {groups:?}", scenario.name());
@@ -182,8 +193,59 @@ fn gps_at_a_tenth_of_a_hertz_across_the_family() {
 
 #[test]
 fn a_stuck_barometer_across_the_family() {
-    // Stuck from 60 s: declared 5 s later, and the GPS height carries on.
+    // Stuck from 60 s: declared within 5 s (sooner when the climb from 62 s shows it), and the GPS
+    // height carries on.
     check_family(Scenario::BaroFailure, 72.0, f64::INFINITY, true);
+}
+
+/// After the barometer's failure the height is the GPS's, and so is its reported σ: over the 8
+/// seeds' full 150 s flights, from 65 s (every seed declared by then), the true vertical error is
+/// inside the reported 2σ at least 90 % of the time, pooled. Measured: 93.3 % (46 % for seed 3,
+/// whose GPS vertical error swings by 6 m after the failure; 100 % for the others). Before the
+/// filter knew the barometer stuck it reported the barometer's σ: 31.9 %.
+#[test]
+fn after_a_stuck_barometer_the_vertical_sigma_is_the_gps_s() {
+    let (mut inside, mut rows) = (0.0, 0usize);
+    for seed in SEEDS {
+        let dir: PathBuf = std::env::temp_dir().join(format!(
+            "heli-sim-family-after-baro-{}-{seed}",
+            std::process::id()
+        ));
+        let opts = FlightOptions {
+            scenario: Scenario::BaroFailure,
+            duration_s: Scenario::BaroFailure.default_duration_s(),
+            seed,
+            baud: 230_400,
+            model: ProcessModel::Helicopter,
+            out_dir: dir.clone(),
+            progress_every_s: 10.0,
+            config: None,
+            peer_px4: false,
+            world: None,
+        };
+        let result = fly(&opts, |_| {}).expect("flight");
+        let b = result.baro_stuck;
+        assert_eq!(b.episodes, 1, "seed {seed}: {b:?}");
+        let declared = b.last_declared_s.expect("declared");
+        assert!((62.0..65.0).contains(&declared), "seed {seed}: {b:?}");
+        let after = MetricsOptions {
+            estimation_start_s: 65.0,
+            ..MetricsOptions::default()
+        };
+        let c = heli_report::coverage(&dir, &after)
+            .expect("coverage")
+            .expect("σ columns");
+        let _ = std::fs::remove_dir_all(&dir);
+        println!(
+            "seed {seed}: declared at {declared:.2} s, vertical 2σ coverage after 65 s {:.1} %",
+            100.0 * c.pos_v
+        );
+        inside += c.pos_v * c.rows as f64;
+        rows += c.rows;
+    }
+    let pooled = inside / rows as f64;
+    println!("pooled: {:.1} %", 100.0 * pooled);
+    assert!(pooled >= 0.90, "{pooled}");
 }
 
 #[test]
