@@ -430,6 +430,36 @@ mod tests {
         assert!(!measure.baro_stuck());
     }
 
+    #[test]
+    fn frozen_read_outs_in_flight_are_counted_stuck_and_still_passed_to_the_filter() {
+        let mut decoder = StreamDecoder::<SensorFrame>::new();
+        let mut measure = Measure::new(MeasureConfig::default());
+        let frames: Vec<SensorFrame> = decoder.feed(SAMPLE).filter_map(Result::ok).collect();
+        for f in &frames {
+            measure.frame(f); // the calibration words arrive
+        }
+        let mut frozen = frames
+            .iter()
+            .rev()
+            .find(|f| f.fresh.contains(Fresh::BARO_FRESH | Fresh::BARO_VALID))
+            .cloned()
+            .expect("a barometer read-out");
+        frozen.switches = 0; // in flight
+        let n = BARO_STUCK_SAMPLES + 20;
+        let passed = (0..n)
+            .filter(|_| {
+                let input = measure.frame(&frozen);
+                input.aids.iter().any(|a| matches!(a.aid, Aid::Baro(_)))
+            })
+            .count();
+        // Every read-out reaches the filter (which decides); the raw words count as stuck from the
+        // 90th on.
+        assert_eq!(passed, n as usize);
+        let st = measure.stats();
+        assert_eq!((st.baro_stuck, st.baro_stuck_episodes), (21, 1), "{st:?}");
+        assert!(measure.baro_stuck());
+    }
+
     /// Feeds `n` read-outs to `watch`; how many it did not find stuck.
     fn feed(
         watch: &mut BaroWatch,

@@ -886,3 +886,36 @@ fn an_outside_detector_takes_the_barometer_back_from_a_time() {
     assert_eq!(baro_accounted(&f.filter), before);
     assert_eq!(f.filter.baro_stuck_stats().episodes, 1);
 }
+
+#[test]
+fn after_an_episode_a_different_read_out_is_fused_again() {
+    let mut f = baro_flight(30.0, f64::INFINITY, 100.0, 0.3, 0.0, 4);
+    let t = f.filter.time_s().expect("time");
+    f.filter.reject_baro_since(t - 0.3);
+    assert!(f.filter.baro_stuck());
+    let fused = |f: &Filter| f.stats()[Source::Baro.index()].fused;
+    let before = fused(&f.filter);
+    let last = f.filter.baro_run.value;
+    let imu = ImuSample {
+        f_b_mps2: Vector3::new(0.0, 0.0, -Parameters::paper_airframe().g),
+        omega_b_radps: Vector3::zeros(),
+    };
+    // The same value again: still stuck, not fused.
+    let same = [TimedAid {
+        t_s: t + DT - 0.01,
+        aid: Aid::Baro(last),
+    }];
+    f.filter
+        .step(t + DT, Controls::default(), false, Some(imu), &same);
+    assert!(f.filter.baro_stuck());
+    assert_eq!(fused(&f.filter), before);
+    // A different one ends the episode and is fused.
+    let other = [TimedAid {
+        t_s: t + 2.0 * DT - 0.01,
+        aid: Aid::Baro(last + crate::baro_watch::BARO_QUANTUM_M),
+    }];
+    f.filter
+        .step(t + 2.0 * DT, Controls::default(), false, Some(imu), &other);
+    assert!(!f.filter.baro_stuck());
+    assert_eq!(fused(&f.filter), before + 1);
+}
