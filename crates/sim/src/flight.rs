@@ -390,7 +390,8 @@ pub fn fly(
                 };
                 let outcome = nav.on_frame(&frame);
                 if let Some(peer) = &mut peer {
-                    peer.on_frame(&outcome.input);
+                    let stuck = nav.measure().baro_stuck();
+                    peer.on_frame(&crate::peer::peer_input(&outcome.input, stuck));
                 }
                 let t_imu_ns = imu_times.get(&frame.imu_message).copied();
                 if let Some(t) = t_imu_ns {

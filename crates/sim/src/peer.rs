@@ -22,6 +22,21 @@ use crate::flight::FlightError;
 /// The peer's estimate file in the output directory.
 pub const PEER_CSV: &str = "peer_px4.csv";
 
+/// What EKF2 is handed of a frame: its measurements as the daemon's measurement layer passes them
+/// on, less the barometer read-out while the layer counts the raw words stuck (5 s of identical
+/// words in flight, `nav_daemon::measure::BARO_STUCK_SAMPLES`). The layer used to refuse those
+/// itself; it now passes them on for our filter to decide (`heli_ekf::baro_watch`), and EKF2, which
+/// has no such watch, keeps the input it had.
+pub fn peer_input(input: &FrameInput, baro_words_stuck: bool) -> std::borrow::Cow<'_, FrameInput> {
+    use heli_ekf::filter::Aid;
+    if !baro_words_stuck || !input.aids.iter().any(|a| matches!(a.aid, Aid::Baro(_))) {
+        return std::borrow::Cow::Borrowed(input);
+    }
+    let mut kept = input.clone();
+    kept.aids.retain(|a| !matches!(a.aid, Aid::Baro(_)));
+    std::borrow::Cow::Owned(kept)
+}
+
 /// The peer's CSV header: the estimate's column names where they mean the same thing.
 pub const PEER_CSV_HEADER: &str = "t_s,x_m,y_m,z_m,vn_mps,ve_mps,vd_mps,roll_deg,pitch_deg,yaw_deg,p_radps,q_radps,r_radps,attitude_valid,position_valid,control_status";
 

@@ -696,8 +696,9 @@ pub fn replay_capture(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError
             }
             if let Some(peer) = peer.as_mut() {
                 let rows_frame = rows_frame(gps_frame.as_ref(), &scan);
+                let stuck = nav.measure().baro_stuck();
                 peer.on_frame(
-                    &outcome.input,
+                    &crate::peer::peer_input(&outcome.input, stuck),
                     row.then_some(outcome.input.t_s),
                     &scan,
                     (&ekf_config, dir, &rows_frame),
