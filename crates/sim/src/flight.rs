@@ -89,6 +89,8 @@ pub struct FlightResult {
     pub airframe: crate::airframe::Airframe,
     /// How the filter found its heading.
     pub heading: heli_ekf::filter::HeadingStatus,
+    /// What the filter did about a stuck barometer (its own detector: `heli_ekf::baro_watch`).
+    pub baro_stuck: heli_ekf::filter::BaroStuckStats,
 }
 
 /// Why a flight failed.
@@ -393,7 +395,8 @@ pub fn fly(
                 };
                 let outcome = nav.on_frame(&frame);
                 if let Some(peer) = &mut peer {
-                    peer.on_frame(&outcome.input);
+                    let stuck = nav.measure().baro_stuck();
+                    peer.on_frame(&crate::peer::peer_input(&outcome.input, stuck));
                 }
                 let t_imu_ns = imu_times.get(&frame.imu_message).copied();
                 if let Some(t) = t_imu_ns {
@@ -530,6 +533,7 @@ pub fn fly(
     Ok(FlightResult {
         filter_stats,
         measure_stats: nav.measure().stats(),
+        baro_stuck: *nav.filter().baro_stuck_stats(),
         frames_sent: vm.frames_sent(),
         frames_decoded: u64::from(decoder.stats().frames),
         crc_errors: decoder.stats().crc_errors,
