@@ -88,6 +88,12 @@ impl ReplayOptions {
     }
 }
 
+/// The longest a capture may last, ns (a day).
+pub const MAX_CAPTURE_NS: u64 = 86_400 * 1_000_000_000;
+
+/// The longest gap a capture's records may average, ns (a minute: the IMU alone writes 75 a second).
+pub const MAX_RECORD_GAP_NS: u64 = 60 * 1_000_000_000;
+
 /// Why a replay failed.
 #[derive(Debug)]
 pub enum ReplayError {
@@ -600,7 +606,25 @@ pub fn replay_capture(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError
     let mut decoder = StreamDecoder::<SensorFrame>::new();
     let mut gps_frame: Option<LocalNed> = None;
     let (mut kept, mut left_out) = (0u64, 0u64);
-    let end_ns = records.last().map_or(0, |r| r.t_ns) + 100_000_000;
+    // The replay walks the capture's time in 1 ms steps: a time no recording of these records can
+    // have (a damaged header's u64::MAX) would make it walk for ever. A pin capture has its IMU at
+    // 75 Hz; one record a minute and a day in all are beyond any real one.
+    let last_ns = records.last().map_or(0, |r| r.t_ns);
+    let plausible_ns = (records.len() as u64)
+        .saturating_add(1)
+        .saturating_mul(MAX_RECORD_GAP_NS)
+        .min(MAX_CAPTURE_NS);
+    if last_ns > plausible_ns {
+        return Err(ReplayError::Unsupported(
+            opts.capture.clone(),
+            format!(
+                "its last record is at {:.3} s: more than {} records can span (one a minute, a day at most); a damaged time?",
+                last_ns as f64 * 1e-9,
+                records.len()
+            ),
+        ));
+    }
+    let end_ns = last_ns + 100_000_000;
     let mut next = 0usize;
     let mut t_ns = 0u64;
     while t_ns < end_ns {

@@ -202,6 +202,26 @@ fn bad_inputs_are_errors_that_name_the_file() {
             .contains("Gps changes from 9600 to 38400 baud"),
         "{err}"
     );
+    // A record whose time is near u64::MAX (a damaged header) is refused at once (issue 12,
+    // finding 6: the replay walked towards it for ever, or overflowed in a debug build).
+    let mut recs = records(&pins);
+    recs.push(Record {
+        t_ns: u64::MAX - 5,
+        source: Source::Note,
+        bytes: b"damaged".to_vec(),
+    });
+    let far = opts.out_dir.join("pins-far.cap");
+    write(&far, &recs);
+    let started = std::time::Instant::now();
+    let err = replay_capture(&ReplayOptions::new(&far, out_dir("errors")))
+        .map(|_| ())
+        .expect_err("refused");
+    let text = err.to_string();
+    assert!(
+        text.contains(&far.display().to_string()) && text.contains("a damaged time?"),
+        "{text}"
+    );
+    assert!(started.elapsed() < std::time::Duration::from_secs(5));
 }
 
 #[cfg(not(feature = "px4"))]
