@@ -54,6 +54,33 @@ pub struct FlightOptions {
     pub airframe: Option<crate::airframe::Airframe>,
 }
 
+impl FlightOptions {
+    /// `scenario` for `duration_s` with `model` and `seed`, into `out_dir`: the link at 230400
+    /// baud, the shipped configuration, no peer, the seed's world and airframe (the fields are
+    /// public: set the others on the result).
+    pub fn new(
+        scenario: Scenario,
+        duration_s: f64,
+        model: ProcessModel,
+        seed: u64,
+        out_dir: impl Into<PathBuf>,
+    ) -> Self {
+        Self {
+            scenario,
+            duration_s,
+            seed,
+            baud: 230_400,
+            model,
+            out_dir: out_dir.into(),
+            progress_every_s: 10.0,
+            config: None,
+            peer_px4: false,
+            world: None,
+            airframe: None,
+        }
+    }
+}
+
 /// Timing statistics of a flight.
 #[derive(Debug, Clone, Default)]
 pub struct Timing {

@@ -46,19 +46,7 @@ fn fly_seed(scenario: Scenario, model: ProcessModel, duration_s: f64, seed: u64)
         std::process::id(),
         scenario.name()
     ));
-    let opts = FlightOptions {
-        scenario,
-        duration_s,
-        seed,
-        baud: 230_400,
-        model,
-        out_dir: dir.clone(),
-        progress_every_s: 10.0,
-        config: None,
-        peer_px4: false,
-        world: None,
-        airframe: None,
-    };
+    let opts = FlightOptions::new(scenario, duration_s, model, seed, &dir);
     let result = fly(&opts, |_| {}).expect("flight");
     let options = MetricsOptions::default();
     let (heading, health) = heli_report::heading_and_health(&dir, &options).expect("heading");
@@ -212,19 +200,9 @@ fn after_a_stuck_barometer_the_vertical_sigma_is_the_gps_s() {
             "heli-sim-family-after-baro-{}-{seed}",
             std::process::id()
         ));
-        let opts = FlightOptions {
-            scenario: Scenario::BaroFailure,
-            duration_s: Scenario::BaroFailure.default_duration_s(),
-            seed,
-            baud: 230_400,
-            model: ProcessModel::Helicopter,
-            out_dir: dir.clone(),
-            progress_every_s: 10.0,
-            config: None,
-            peer_px4: false,
-            world: None,
-            airframe: None,
-        };
+        let scenario = Scenario::BaroFailure;
+        let (duration_s, model) = (scenario.default_duration_s(), ProcessModel::Helicopter);
+        let opts = FlightOptions::new(scenario, duration_s, model, seed, &dir);
         let result = fly(&opts, |_| {}).expect("flight");
         let b = result.baro_stuck;
         assert_eq!(b.episodes, 1, "seed {seed}: {b:?}");

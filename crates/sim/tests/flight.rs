@@ -13,19 +13,7 @@ fn out_dir(name: &str) -> PathBuf {
 }
 
 fn hover(dir: &Path, seed: u64) -> (heli_sim::flight::FlightResult, FlightOptions) {
-    let opts = FlightOptions {
-        scenario: Scenario::Hover,
-        duration_s: 40.0,
-        seed,
-        baud: 230_400,
-        model: ProcessModel::Helicopter,
-        out_dir: dir.to_owned(),
-        progress_every_s: 10.0,
-        config: None,
-        peer_px4: false,
-        world: None,
-        airframe: None,
-    };
+    let opts = FlightOptions::new(Scenario::Hover, 40.0, ProcessModel::Helicopter, seed, dir);
     let result = fly(&opts, |_| {}).expect("the flight runs");
     (result, opts)
 }

@@ -28,21 +28,13 @@ fn run_seed(
         std::process::id(),
         scenario.name()
     ));
+    // The paper's figures are asserted on the paper's flights: its airframe, in Paris, facing
+    // north. The same flights across the seeds' worlds and airframes are the family tests'
+    // (tests/family.rs).
     let opts = FlightOptions {
-        scenario,
-        duration_s,
-        seed,
-        baud: 230_400,
-        model,
-        out_dir: dir.clone(),
-        progress_every_s: 10.0,
-        config: None,
-        peer_px4: false,
-        // The paper's figures are asserted on the paper's flights: its airframe, in Paris, facing
-        // north. The same flights across the seeds' worlds and airframes are the family tests'
-        // (tests/family.rs).
         world: Some(heli_sim::World::paper()),
         airframe: Some(heli_sim::Airframe::paper()),
+        ..FlightOptions::new(scenario, duration_s, model, seed, &dir)
     };
     let result = fly(&opts, |_| {}).expect("flight");
     assert_eq!(result.crc_errors, 0);

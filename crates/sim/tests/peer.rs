@@ -6,18 +6,10 @@ use heli_sim::flight::{fly, FlightOptions};
 use heli_sim::scenario::Scenario;
 
 fn options(name: &str) -> FlightOptions {
+    let dir = std::env::temp_dir().join(format!("heli-sim-peer-{}-{name}", std::process::id()));
     FlightOptions {
-        scenario: Scenario::Hover,
-        duration_s: 40.0,
-        seed: 3,
-        baud: 230_400,
-        model: ProcessModel::Helicopter,
-        out_dir: std::env::temp_dir().join(format!("heli-sim-peer-{}-{name}", std::process::id())),
-        progress_every_s: 10.0,
-        config: None,
         peer_px4: true,
-        world: None,
-        airframe: None,
+        ..FlightOptions::new(Scenario::Hover, 40.0, ProcessModel::Helicopter, 3, dir)
     }
 }
 

@@ -16,19 +16,13 @@ fn out_dir(name: &str) -> PathBuf {
 
 /// A 30 s hover with `seed` (seed 5: the GPS at 115200, `SensorBauds::for_seed`).
 fn flight(name: &str, seed: u64) -> (FlightOptions, heli_sim::flight::FlightResult) {
-    let opts = FlightOptions {
-        scenario: Scenario::Hover,
-        duration_s: 30.0,
+    let opts = FlightOptions::new(
+        Scenario::Hover,
+        30.0,
+        ProcessModel::Helicopter,
         seed,
-        baud: 230_400,
-        model: ProcessModel::Helicopter,
-        out_dir: out_dir(name),
-        progress_every_s: 10.0,
-        config: None,
-        peer_px4: false,
-        world: None,
-        airframe: None,
-    };
+        out_dir(name),
+    );
     let result = fly(&opts, |_| {}).expect("the flight runs");
     (opts, result)
 }
