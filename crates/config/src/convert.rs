@@ -165,7 +165,7 @@ fn airframe(cx: Ctx<'_>, a: Option<&raw::RawAirframe>) -> R<Parameters> {
     use Rule::*;
     let p = Parameters {
         g: req("g_mps2", &a.g_mps2, num(Range(9.7, 9.9), "m/s²"))?,
-        mass: req("mass_kg", &a.mass_kg, num(Positive, unit::KG))?,
+        mass: req("mass_kg", &a.mass_kg, num(Range(0.5, 200.0), unit::KG))?,
         inertia: inertia(cx, &a.inertia_kgm2)?,
         rotor_radius: req("rotor_radius_m", &a.rotor_radius_m, num(Positive, unit::M))?,
         h: req("h_m", &a.h_m, num(NonNegative, unit::M))?,
@@ -389,6 +389,28 @@ fn group_unit(name: &str) -> &'static str {
     }
 }
 
+/// The largest σ a group may be given (docs/config.md): a process noise (`per_root_s`) beyond
+/// what any small helicopter's state can change by in a second, or a standard deviation beyond
+/// anything the state can be (a quaternion component lies in ±1).
+fn group_ceiling(name: &str, per_root_s: bool) -> f64 {
+    match (name, per_root_s) {
+        ("position", true) => 10.0,
+        ("velocity", true) => 50.0,
+        ("attitude", true) => 1.0,
+        ("rates", true) => 100.0,
+        ("rotor", true) => 10.0,
+        ("unknown_force", true) => 1000.0,
+        (_, true) => 500.0,
+        ("position", false) => 1e5,
+        ("velocity", false) => 1000.0,
+        ("attitude", false) => 2.0,
+        ("rates", false) => 100.0,
+        ("rotor", false) => 10.0,
+        ("unknown_force", false) => 1e4,
+        (_, false) => 1e4,
+    }
+}
+
 /// One `[noise.<table>]`: one value per group into `vector` (the default stays where absent).
 fn groups(
     cx: Ctx<'_>,
@@ -414,6 +436,14 @@ fn groups(
             group_unit(name)
         };
         let key = format!("noise.{table}.{name}");
+        // Every group's σ has a physical ceiling: beyond it the filter is blind (a process noise
+        // of 1e200 froze the estimate at 0 while it said it was healthy).
+        let ceiling = group_ceiling(name, per_root_s);
+        let rule = match rule {
+            Rule::NonNegative => Rule::Range(0.0, ceiling),
+            Rule::Positive => Rule::PositiveAtMost(ceiling),
+            other => other,
+        };
         if let Some(v) = group_leaf(g, name) {
             let x = cx.number(&key, v, num(rule, unit))?;
             for i in first..first + len {
@@ -791,7 +821,7 @@ fn control(
             "control.max_tilt_deg",
             &c.max_tilt_deg,
             out.max_tilt_rad.to_degrees(),
-            num(Rule::PositiveAtMost(60.0), unit::DEG),
+            num(Rule::Range(1.0, 60.0), unit::DEG),
         )?;
         out.max_tilt_rad = tilt.to_radians();
         out.max_distance_m = cx.opt_number(

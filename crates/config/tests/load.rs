@@ -321,7 +321,7 @@ fn missing_required_key() {
         &err,
         &path,
         Some("airframe.mass_kg"),
-        "airframe.mass_kg: missing, expected a positive number of kilograms",
+        "airframe.mass_kg: missing, expected a number of kilograms from 0.5 to 200",
     );
     let (err, path) = load_err("missing-section", "[serial]\nbaud = 230400\n");
     assert_message(
@@ -351,7 +351,7 @@ fn invalid_value_reads_like_the_spec() {
         &err,
         &path,
         Some("airframe.mass_kg"),
-        "airframe.mass_kg: expected a positive number of kilograms, found -3",
+        "airframe.mass_kg: expected a number of kilograms from 0.5 to 200, found -3",
     );
 }
 
@@ -365,14 +365,14 @@ fn wrong_types_are_invalid_with_their_key() {
         &err,
         &path,
         Some("airframe.mass_kg"),
-        "airframe.mass_kg: expected a positive number of kilograms, found \"heavy\"",
+        "airframe.mass_kg: expected a number of kilograms from 0.5 to 200, found \"heavy\"",
     );
     let (err, path) = load_err("nan-mass", &airframe_with("mass_kg = 8.8", "mass_kg = nan"));
     assert_message(
         &err,
         &path,
         Some("airframe.mass_kg"),
-        "airframe.mass_kg: expected a positive number of kilograms, found nan",
+        "airframe.mass_kg: expected a number of kilograms from 0.5 to 200, found nan",
     );
     let (err, path) = load_err(
         "section-not-table",
@@ -483,7 +483,29 @@ fn out_of_range_values_are_rejected_with_their_key() {
         (
             "[noise.q_sigma]\nrates = -1",
             "noise.q_sigma.rates",
-            "expected a non-negative number of rad/s per √s, found -1",
+            "expected a number of rad/s per √s from 0 to 100, found -1",
+        ),
+        // Issue 12, finding 3: values that blind the filter or the controller while it says it is
+        // healthy, accepted before (only >= 0 or > 0 was checked).
+        (
+            "[noise.q_sigma]\nposition = 50.0",
+            "noise.q_sigma.position",
+            "expected a number of metres per √s from 0 to 10, found 50.0",
+        ),
+        (
+            "[noise.q_sigma]\nposition = 1e6",
+            "noise.q_sigma.position",
+            "expected a number of metres per √s from 0 to 10, found 1000000.0",
+        ),
+        (
+            "[noise.p_max_sigma]\nvelocity = 5000.0",
+            "noise.p_max_sigma.velocity",
+            "expected a positive number of m/s, at most 1000, found 5000.0",
+        ),
+        (
+            "[control]\nmax_tilt_deg = 0.001",
+            "control.max_tilt_deg",
+            "expected a number of degrees from 1 to 60, found 0.001",
         ),
         (
             "[link]\ncommand_timeout_ms = 50",
@@ -508,7 +530,7 @@ fn out_of_range_values_are_rejected_with_their_key() {
         (
             "[control]\nmax_tilt_deg = 90",
             "control.max_tilt_deg",
-            "expected a positive number of degrees, at most 60, found 90",
+            "expected a number of degrees from 1 to 60, found 90",
         ),
         (
             "[control]\nhover_ned_m = [0.0, 0.0, 2.0]",
