@@ -140,10 +140,10 @@ impl NavLoop {
         self.stats.frames += 1;
         let input = self.measure.frame(frame);
         let (followed_pwm, followed_ours) = self.followed(&input);
-        let interval_s = self
+        let dt_s = self
             .last_t_s
             .map_or(1.0 / 75.0, |t| (input.t_s - t).clamp(0.0, 1.0));
-        let controls = self.applied_controls(&followed_pwm, interval_s);
+        let controls = self.applied_controls(&followed_pwm, dt_s);
         self.filter.step(
             input.imu_t_s,
             controls,
@@ -151,7 +151,6 @@ impl NavLoop {
             input.imu,
             &input.aids,
         );
-        let dt_s = interval_s;
         self.last_t_s = Some(input.t_s);
         let healthy = self.filter.healthy();
         let pilot_us = (!followed_ours).then_some(followed_pwm);

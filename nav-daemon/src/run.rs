@@ -107,9 +107,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             .map(BufWriter::new)
             .map_err(|e| RunError::Io(p.clone(), e))
     };
-    let record_path = opts.record.as_ref().map(new_recording).transpose()?;
-    let mut recorder = match &record_path {
-        Some((p, file)) => {
+    let (record_path, record_file) = match opts.record.as_ref().map(new_recording).transpose()? {
+        Some((p, f)) => (Some(p), Some(f)),
+        None => (None, None),
+    };
+    let mut recorder = match (&record_path, record_file) {
+        (Some(p), Some(file)) => {
             if Some(p) != opts.record.as_ref() {
                 log::warn!(
                     "{} exists: recording to {} instead",
@@ -119,7 +122,6 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     p.display()
                 );
             }
-            let file = file.try_clone().map_err(|e| RunError::Io(p.clone(), e))?;
             let mut w =
                 CaptureWriter::new(BufWriter::new(file)).map_err(|e| RunError::Io(p.clone(), e))?;
             // The link's speed, both directions, so a replay knows it (capture source 7).
@@ -129,7 +131,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             }
             Some(w)
         }
-        None => None,
+        _ => None,
     };
     let mut estimate = opts.estimate.as_ref().map(create).transpose()?;
     if let (Some(out), Some(p)) = (estimate.as_mut(), opts.estimate.as_ref()) {
@@ -279,7 +281,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     summary.bytes_dropped = decoder.stats().bytes_dropped;
     summary.measure = nav.measure().stats();
     if let Some(r) = recorder {
-        if let (Ok(mut w), Some((p, _))) = (r.finish(), record_path.as_ref()) {
+        if let (Ok(mut w), Some(p)) = (r.finish(), record_path.as_ref()) {
             w.flush().map_err(|e| RunError::Io(p.clone(), e))?;
         }
     }

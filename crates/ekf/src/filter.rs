@@ -688,14 +688,11 @@ impl Filter {
                 });
             }
         }
-        self.frame_field = FrameFieldMean::default();
-        if let Some(m_b) = mag_b {
-            // The initial mean counts as the first samples of the frame field (a configured field
-            // aligns at the first step).
-            for _ in 0..crate::heading::ALIGN_MIN_SAMPLES {
-                self.frame_field.add(&q, &m_b);
-            }
-        }
+        // The initial mean counts as the first samples of the frame field (a configured field
+        // aligns at the first step).
+        self.frame_field = mag_b.map_or_else(FrameFieldMean::default, |m_b| {
+            FrameFieldMean::seeded(&q, &m_b, crate::heading::ALIGN_MIN_SAMPLES)
+        });
         let x = &mut self.est.x;
         *x = State23::default();
         x.set_quaternion(q);

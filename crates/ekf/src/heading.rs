@@ -63,6 +63,19 @@ impl FrameFieldMean {
         self.mean += (m - self.mean) / f64::from(self.n);
     }
 
+    /// A mean of `n` samples (at most the window) all equal to `m_b` at attitude `q`: the
+    /// initialisation's averaged field, which counts as that many samples.
+    pub fn seeded(q: &UnitQuaternion<f64>, m_b: &Vector3<f64>, n: u32) -> Self {
+        let m = q * m_b;
+        match m.iter().all(|v| v.is_finite()) && n > 0 {
+            true => Self {
+                mean: m,
+                n: n.min(MEAN_WINDOW),
+            },
+            false => Self::default(),
+        }
+    }
+
     /// Samples in the mean (at most the window).
     pub fn samples(&self) -> u32 {
         self.n

@@ -309,7 +309,7 @@ pub fn fly(
     writeln!(out.truth, "t_true_s,x_m,y_m,z_m,vn_mps,ve_mps,vd_mps,roll_deg,pitch_deg,yaw_deg,p_radps,q_radps,r_radps,on_ground,wind_n_mps,wind_e_mps,wind_d_mps")
         .map_err(out.io("truth.csv"))?;
     writeln!(out.estimate, "{}", estimate_csv_header()).map_err(out.io("estimate.csv"))?;
-    writeln!(out.gps, "t_true_s,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps").map_err(out.io("gps.csv"))?;
+    writeln!(out.gps, "{}", crate::output::GPS_CSV_HEADER).map_err(out.io("gps.csv"))?;
     writeln!(out.baro, "t_true_s,alt_m").map_err(out.io("baro.csv"))?;
 
     let dt_ns: u64 = 1_000_000; // truth at 1 kHz
@@ -542,19 +542,8 @@ pub fn fly(
     // The raw GPS in the estimate's frame, like the truth.
     let frame = gps_frame.unwrap_or(sim_frame);
     for (t, ecef, vel) in &gps_raw {
-        let (p, v) = (frame.position(*ecef), frame.velocity(*vel));
-        writeln!(
-            out.gps,
-            "{:.6},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}",
-            *t as f64 * 1e-9,
-            p.x,
-            p.y,
-            p.z,
-            v.x,
-            v.y,
-            v.z
-        )
-        .map_err(out.io("gps.csv"))?;
+        crate::output::write_gps_row(&mut out.gps, &frame, *t, ecef, vel)
+            .map_err(out.io("gps.csv"))?;
     }
     out.gps.flush().map_err(out.io("gps.csv"))?;
     Ok(FlightResult {

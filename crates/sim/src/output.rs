@@ -7,6 +7,31 @@ use crate::flight::{FlightOptions, FlightResult};
 /// The hover deviation counts from this time on, s: 10 s after the hand-over to the autopilot.
 pub const HOVER_SETTLE_S: f64 = crate::scenario::ENGAGE_S + 10.0;
 
+/// The header of `gps.csv`.
+pub const GPS_CSV_HEADER: &str = "t_true_s,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps";
+
+/// One row of `gps.csv`: a fix at `t_ns` (true time), ECEF position and velocity, in `frame`.
+pub fn write_gps_row(
+    out: &mut impl std::io::Write,
+    frame: &heli_ekf::geodesy::LocalNed,
+    t_ns: u64,
+    ecef_m: &nalgebra::Vector3<f64>,
+    ecef_vel_mps: &nalgebra::Vector3<f64>,
+) -> std::io::Result<()> {
+    let (p, v) = (frame.position(*ecef_m), frame.velocity(*ecef_vel_mps));
+    writeln!(
+        out,
+        "{:.6},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}",
+        t_ns as f64 * 1e-9,
+        p.x,
+        p.y,
+        p.z,
+        v.x,
+        v.y,
+        v.z
+    )
+}
+
 /// Percentile of `values` (nearest rank); NaN when empty.
 fn percentile(values: &[f64], p: f64) -> f64 {
     if values.is_empty() {

@@ -786,22 +786,10 @@ fn write_raw_csvs(
     let gps_path = dir.join("gps.csv");
     let io_gps = |e| ReplayError::Io(gps_path.clone(), e);
     let mut gps = BufWriter::new(File::create(&gps_path).map_err(io_gps)?);
-    writeln!(gps, "t_true_s,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps").map_err(io_gps)?;
+    writeln!(gps, "{}", crate::output::GPS_CSV_HEADER).map_err(io_gps)?;
     if let Some(frame) = frame {
         for (t, ecef, vel) in fixes {
-            let (p, v) = (frame.position(*ecef), frame.velocity(*vel));
-            writeln!(
-                gps,
-                "{:.6},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}",
-                *t as f64 * 1e-9,
-                p.x,
-                p.y,
-                p.z,
-                v.x,
-                v.y,
-                v.z
-            )
-            .map_err(io_gps)?;
+            crate::output::write_gps_row(&mut gps, frame, *t, ecef, vel).map_err(io_gps)?;
         }
     }
     gps.flush().map_err(io_gps)?;
