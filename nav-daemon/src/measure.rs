@@ -125,6 +125,9 @@ pub struct MeasureStats {
     pub baro_stuck: u64,
     /// Times the raw words were found stuck.
     pub baro_stuck_episodes: u64,
+    /// IMU messages at which the MCU clock and the IMU's TimerTicks disagreed: an MCU reboot or
+    /// clock jump, re-anchored (`timebase`'s *Clock jumps*), never read as elapsed time.
+    pub mcu_time_jumps: u64,
 }
 
 impl core::fmt::Display for MeasureStats {
@@ -132,8 +135,9 @@ impl core::fmt::Display for MeasureStats {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         write!(
             f,
-            "{} frames without IMU; barometer {} before calibration, {} out of range, {} stuck ({} episodes)",
+            "{} frames without IMU; {} MCU clock jumps; barometer {} before calibration, {} out of range, {} stuck ({} episodes)",
             self.imu_missing,
+            self.mcu_time_jumps,
             self.baro_uncalibrated,
             self.baro_rejected,
             self.baro_stuck,
@@ -208,7 +212,10 @@ impl Measure {
 
     /// What was refused, and why.
     pub fn stats(&self) -> MeasureStats {
-        self.stats
+        MeasureStats {
+            mcu_time_jumps: self.timebase.jumps(),
+            ..self.stats
+        }
     }
 
     /// Whether the barometer's raw words are stuck now (its last [`BARO_STUCK_SAMPLES`] read-outs in
@@ -428,6 +435,30 @@ mod tests {
             (0, 0, 0)
         );
         assert!(!measure.baro_stuck());
+    }
+
+    /// Issue 12, finding 6: one valid-CRC frame whose MCU time went back 1 s moved the time axis
+    /// ~4295 s forward for good. Now the frame's IMU time is one period after its predecessor's, the
+    /// stream goes on as before, and the jump is counted.
+    #[test]
+    fn a_frame_whose_mcu_time_goes_back_keeps_the_time_axis() {
+        let mut decoder = StreamDecoder::<SensorFrame>::new();
+        let frames: Vec<SensorFrame> = decoder.feed(SAMPLE).filter_map(Result::ok).collect();
+        let mut measure = Measure::new(MeasureConfig::default());
+        let mut times = Vec::new();
+        for (k, f) in frames.iter().enumerate() {
+            let mut f = *f;
+            // From frame 60 on, the MCU clock reads 1 s less (a glitch, or a reboot's new origin).
+            if k >= 60 {
+                f.imu_mcu_time_us = f.imu_mcu_time_us.wrapping_sub(1_000_000);
+            }
+            times.push(measure.frame(&f).t_s);
+        }
+        for w in times.windows(2) {
+            let dt = w[1] - w[0];
+            assert!(dt > 0.0 && dt < 2.5 / 75.0, "time step {dt} s");
+        }
+        assert_eq!(measure.stats().mcu_time_jumps, 1);
     }
 
     #[test]

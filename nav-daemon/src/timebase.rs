@@ -14,6 +14,18 @@
 //!
 //! Every time the estimator uses is `imu_time(mcu_us)`: the IMU message's own time, plus β times the
 //! MCU-clock offset of the sensor from the frame.
+//!
+//! **Clock jumps.** Between two IMU messages both clocks say how long passed: the MCU clock exactly
+//! (modulo its 71.6 min wrap), TimerTicks to the tick modulo 429.5 s. On a healthy link they agree
+//! to a few ticks ([`TimeBase::JUMP_TOLERANCE_TICKS`] plus the crystals' drift), and the MCU clock never
+//! steps by half its range or more (that is the clock going back). When they disagree one
+//! clock jumped: the MCU rebooted (its clock restarts at 0), a glitch moved it back or forward, or the
+//! IMU restarted its counter. One message cannot say which, so the time base takes the *least*
+//! elapsed time either clock allows, re-anchors both clocks there, and counts a jump
+//! ([`TimeBase::jumps`]). A jump is therefore never read as elapsed time: an MCU clock that goes
+//! back 1 s (a u32 wrap read naively: 4295 s forward) moves the time axis by one IMU period.
+//! Note that 2³² µs is exactly ten TimerTicks wraps, so an MCU jump of a whole multiple of 429.5 s
+//! is the one jump no comparison of the two clocks can see.
 
 /// A continuous, smoothed IMU clock.
 #[derive(Debug, Clone)]
@@ -29,6 +41,8 @@ pub struct TimeBase {
     count: u64,
     /// Least-squares state, in seconds since the first message: sums with forgetting.
     fit: Fit,
+    /// Messages whose two clocks disagreed (see the module's *Clock jumps*).
+    jumps: u64,
 }
 
 /// Weight of the slope's prior (β = 1), as a spread of MCU times, s².
@@ -95,7 +109,19 @@ impl TimeBase {
             t_last_s: 0.0,
             count: 0,
             fit: Fit::default(),
+            jumps: 0,
         }
+    }
+
+    /// How far the two clocks may disagree between consecutive IMU messages before it is a jump:
+    /// the tick's quantisation at both ends plus the first-byte stamp's jitter, in ticks.
+    pub const JUMP_TOLERANCE_TICKS: f64 = 3.0;
+    /// …plus the crystals' rate difference over the interval (both within ±100 ppm of nominal).
+    pub const JUMP_TOLERANCE_RATE: f64 = 300e-6;
+
+    /// IMU messages at which the MCU clock and TimerTicks disagreed (a jump, re-anchored).
+    pub fn jumps(&self) -> u64 {
+        self.jumps
     }
 
     /// MCU clock rate against the IMU's: IMU seconds per MCU second.
@@ -113,9 +139,24 @@ impl TimeBase {
             let expected_ticks = mcu_delta_us as f64 * 1e-6 / self.tick_s;
             let delta16 = f64::from(ticks.wrapping_sub(last_ticks));
             let wraps = ((expected_ticks - delta16) / 65536.0).round().max(0.0);
-            self.ticks_total += (delta16 + 65536.0 * wraps) as u64;
-            self.mcu_total_us += mcu_delta_us;
-            step_us = mcu_delta_us;
+            let tick_delta = delta16 + 65536.0 * wraps;
+            let tolerance = Self::JUMP_TOLERANCE_TICKS + Self::JUMP_TOLERANCE_RATE * expected_ticks;
+            // A step of half the MCU clock's range or more is the clock going back (or a silence
+            // of 35.8 min, which the filter could not bridge anyway).
+            let backwards = mcu_delta_us >= 1 << 31;
+            if !backwards && (expected_ticks - tick_delta).abs() <= tolerance {
+                self.ticks_total += tick_delta as u64;
+                step_us = mcu_delta_us;
+            } else {
+                // A jump: the least elapsed time either clock allows (TimerTicks without a wrap, or
+                // the MCU clock), on both clocks.
+                self.jumps += 1;
+                let ticks_us = (delta16 * self.tick_s * 1e6 / self.rate()).round() as u64;
+                step_us = ticks_us.min(mcu_delta_us);
+                self.ticks_total +=
+                    (step_us as f64 * 1e-6 * self.rate() / self.tick_s).round() as u64;
+            }
+            self.mcu_total_us += step_us;
         }
         self.last = Some((ticks, mcu_us));
         let x = self.mcu_total_us as f64 * 1e-6;
@@ -224,6 +265,74 @@ mod tests {
         }
     }
 
+    /// Feeds `seconds` of messages at 75 Hz from IMU time `t0_s`, the MCU clock reading
+    /// `mcu_at(t)` at IMU time `t`.
+    fn feed_from(
+        tb: &mut TimeBase,
+        t0_s: f64,
+        seconds: f64,
+        mcu_at: impl Fn(f64) -> u32,
+    ) -> Vec<(f64, ImuTime)> {
+        let n = (seconds * 75.0) as u64;
+        (0..n)
+            .map(|k| {
+                let t = t0_s + k as f64 / 75.0;
+                let ticks = ((t / TICK_S).floor() as u64 & 0xFFFF) as u16;
+                (t, tb.on_imu(ticks, mcu_at(t)))
+            })
+            .collect()
+    }
+
+    /// Issue 12, finding 6: the MCU clock going back 1 s, forward 1 s, or restarting at 0 (a reboot)
+    /// moved the time axis by ~4295 s (a u32 wrap read as elapsed time) or 1 s. Each is now one jump,
+    /// and the time axis stays on the IMU's clock within the fit's precision.
+    #[test]
+    fn mcu_clock_jumps_are_re_anchored_not_read_as_time() {
+        let jumps: [(&str, i64); 4] = [
+            ("back 1 s", -1_000_000),
+            ("forward 1 s", 1_000_000),
+            ("back 10 min", -600_000_000),
+            ("reboot", i64::MIN),
+        ];
+        for (name, jump_us) in jumps {
+            let mut tb = TimeBase::new(TICK_S);
+            let base = 3_000_000_000u32;
+            feed_from(&mut tb, 0.0, 60.0, |t| base.wrapping_add((t * 1e6) as u32));
+            let mcu_after = |t: f64| -> u32 {
+                let us = (t * 1e6) as i64;
+                if jump_us == i64::MIN {
+                    // Rebooted at t = 60 s: the clock restarts at 0 (plus its boot time, 5 ms).
+                    (us - 60_000_000 + 5_000) as u32
+                } else {
+                    (i64::from(base) + us + jump_us) as u32
+                }
+            };
+            let out = feed_from(&mut tb, 60.0, 30.0, mcu_after);
+            assert_eq!(tb.jumps(), 1, "{name}: one jump counted");
+            for (t, it) in &out {
+                assert!(
+                    (it.t_s - t).abs() < 1e-3,
+                    "{name}: IMU time {} s at true {t} s",
+                    it.t_s
+                );
+            }
+            // Sensor offsets from the new MCU clock keep working.
+            let (t, _) = out[out.len() - 1];
+            let probe = tb.imu_time(mcu_after(t).wrapping_sub(20_000));
+            assert!((probe - (t - 0.02)).abs() < 1e-3, "{name}: {probe} vs {t}");
+        }
+    }
+
+    #[test]
+    fn steady_clocks_never_count_a_jump() {
+        let mut tb = TimeBase::new(TICK_S);
+        feed(&mut tb, 600.0, 95.0, u32::MAX - 5_000_000);
+        feed_from(&mut tb, 600.0, 1.0, |t| {
+            (u32::MAX - 5_000_000).wrapping_add((t * 1e6 * (1.0 + 95e-6)) as u32)
+        });
+        assert_eq!(tb.jumps(), 0);
+    }
+
     #[test]
     fn a_long_silence_is_bridged_by_the_mcu_clock() {
         let mut tb = TimeBase::new(TICK_S);
@@ -234,5 +343,6 @@ mod tests {
         let it = tb.on_imu(ticks, (t * 1e6) as u32);
         assert!((it.t_s - t).abs() < 1e-3, "{} vs {t}", it.t_s);
         assert_eq!(it.wraps, 1);
+        assert_eq!(tb.jumps(), 0, "a silence both clocks measured is no jump");
     }
 }

@@ -113,26 +113,19 @@ pub fn finish(
         "sensor_bauds".into(),
         json!({ "imu": bauds.imu, "gps": bauds.gps, "mag": bauds.mag }),
     );
-    extra.insert(
-        "frames".into(),
-        json!({ "sent": result.frames_sent, "decoded": result.frames_decoded, "crc_errors": result.crc_errors }),
+    insert_link_stats(
+        &mut extra,
+        [
+            result.frames_sent,
+            result.frames_decoded,
+            result.crc_errors.into(),
+        ],
+        &result.filter_stats,
+        &result.measure_stats,
     );
     extra.insert(
         "timestamp_error_us".into(),
         json!({ "p50": number(percentile(&abs, 0.5)), "p99": number(percentile(&abs, 0.99)), "max": number(abs.iter().copied().fold(f64::NAN, f64::max)) }),
-    );
-    let mut filter = Map::new();
-    for (name, fused, gated, invalid, too_old) in &result.filter_stats {
-        filter.insert(
-            (*name).into(),
-            json!({ "fused": fused, "gated": gated, "invalid": invalid, "too_old": too_old }),
-        );
-    }
-    extra.insert("filter".into(), Value::Object(filter));
-    let m = &result.measure_stats;
-    extra.insert(
-        "measure".into(),
-        json!({ "imu_missing": m.imu_missing, "baro_uncalibrated": m.baro_uncalibrated, "baro_rejected": m.baro_rejected, "baro_stuck": m.baro_stuck, "baro_stuck_episodes": m.baro_stuck_episodes }),
     );
     let b = &result.baro_stuck;
     extra.insert(
@@ -205,4 +198,31 @@ pub fn finish(
         dir.display()
     ));
     Ok(table)
+}
+
+/// The report's `frames`, `filter` and `measure` blocks: what the link delivered ([sent, decoded,
+/// CRC errors]), what each aid's updates did, what the measurement layer refused. One writer for
+/// the flight's and the replay's report.
+pub(crate) fn insert_link_stats(
+    extra: &mut Map<String, Value>,
+    [sent, decoded, crc_errors]: [u64; 3],
+    filter_stats: &[(&'static str, u64, u64, u64, u64)],
+    m: &nav_daemon::measure::MeasureStats,
+) {
+    extra.insert(
+        "frames".into(),
+        json!({ "sent": sent, "decoded": decoded, "crc_errors": crc_errors }),
+    );
+    let mut filter = Map::new();
+    for (name, fused, gated, invalid, too_old) in filter_stats {
+        filter.insert(
+            (*name).into(),
+            json!({ "fused": fused, "gated": gated, "invalid": invalid, "too_old": too_old }),
+        );
+    }
+    extra.insert("filter".into(), Value::Object(filter));
+    extra.insert(
+        "measure".into(),
+        json!({ "imu_missing": m.imu_missing, "baro_uncalibrated": m.baro_uncalibrated, "baro_rejected": m.baro_rejected, "baro_stuck": m.baro_stuck, "baro_stuck_episodes": m.baro_stuck_episodes, "mcu_time_jumps": m.mcu_time_jumps }),
+    );
 }

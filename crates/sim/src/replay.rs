@@ -29,7 +29,7 @@ use heli_vmcu::{byte_time_ns, HarnessConfig, SensorPort, StartupConfig, VirtualM
 use nalgebra::Vector3;
 use nav_daemon::measure::FrameInput;
 use nav_daemon::navloop::{estimate_csv_header, estimate_csv_row, NavLoop};
-use serde_json::{json, Map, Value};
+use serde_json::{json, Map};
 
 use crate::flight::FlightError;
 use crate::peer::{PeerColumn, PEER_CSV};
@@ -840,22 +840,15 @@ fn report(
         "lines".into(),
         json!({ "imu": line(&summary.imu), "gps": line(&summary.gps), "mag": line(&summary.mag) }),
     );
-    extra.insert(
-        "frames".into(),
-        json!({ "sent": summary.frames_sent, "decoded": summary.frames_decoded, "crc_errors": summary.crc_errors }),
-    );
-    let mut filter = Map::new();
-    for (name, fused, gated, invalid, too_old) in &summary.filter_stats {
-        filter.insert(
-            (*name).into(),
-            json!({ "fused": fused, "gated": gated, "invalid": invalid, "too_old": too_old }),
-        );
-    }
-    extra.insert("filter".into(), Value::Object(filter));
-    let m = &summary.measure_stats;
-    extra.insert(
-        "measure".into(),
-        json!({ "imu_missing": m.imu_missing, "baro_uncalibrated": m.baro_uncalibrated, "baro_rejected": m.baro_rejected, "baro_stuck": m.baro_stuck, "baro_stuck_episodes": m.baro_stuck_episodes }),
+    crate::output::insert_link_stats(
+        &mut extra,
+        [
+            summary.frames_sent,
+            summary.frames_decoded,
+            summary.crc_errors.into(),
+        ],
+        &summary.filter_stats,
+        &summary.measure_stats,
     );
     let peer = match opts.peer_px4 {
         true => {
