@@ -62,8 +62,58 @@ impl Autopilot for LqrAutopilot {
     }
 }
 
-/// Why the autopilot could not be built.
-pub type AutopilotError = heli_control::ControlError;
+/// Why the autopilot could not be built: the controller's design failed on values the config
+/// loader accepted one by one. The message names the file and the keys that feed the failing step
+/// (issue 12: `mass_kg = 1e300` used to fail here as "controller: hover trim failed", without
+/// either).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AutopilotError {
+    /// The configuration file.
+    pub path: std::path::PathBuf,
+    /// What the design said.
+    pub error: heli_control::ControlError,
+}
+
+impl AutopilotError {
+    /// The keys whose values the failing step is made of, and what they must give.
+    pub fn keys(&self) -> (&'static str, &'static str) {
+        use heli_control::ControlError as E;
+        match self.error {
+            E::Trim(_) => (
+                "airframe",
+                "an airframe that can hover at control.hover_ned_m (a hover trim)",
+            ),
+            E::InvalidHoverPoint => ("control.hover_ned_m", "a finite hover point"),
+            E::InvalidWeights(_) => ("control.q, control.r", "LQR weights the design accepts"),
+            E::InvalidLimits(_) => (
+                "control.pwm, control.max_tilt_deg, control.max_distance_m",
+                "limits the controller accepts",
+            ),
+            E::InvalidActuators(_) => (
+                "airframe.tail_gyro_cutoff_hz",
+                "a tail gyro the design can model",
+            ),
+            E::Linalg(_) | E::NotStabilising { .. } => (
+                "control.q, control.r",
+                "LQR weights that stabilise this [airframe] (every state but the rotor's weighted)",
+            ),
+        }
+    }
+}
+
+impl std::fmt::Display for AutopilotError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (keys, expected) = self.keys();
+        write!(
+            f,
+            "{}: {keys}: the controller cannot be designed ({}); expected {expected}",
+            self.path.display(),
+            self.error
+        )
+    }
+}
+
+impl std::error::Error for AutopilotError {}
 
 /// The autopilot these settings ask for: `None` when control is disabled (the daemon then estimates
 /// and leaves the pilot in command).
@@ -81,7 +131,11 @@ fn lqr(settings: &Settings) -> Result<Option<LqrAutopilot>, AutopilotError> {
         c.actuators,
         c.limits,
         c.hover_point,
-    )?;
+    )
+    .map_err(|error| AutopilotError {
+        path: settings.source_path.clone(),
+        error,
+    })?;
     // Within 0.3 m of the ground (NED z ≥ −0.3 with the origin at the take-off point) counts as landed.
     let target_on_ground = c.hover_point.position_ned.z >= -0.3;
     let mut resume_pwm_us = controller.trim().controls.to_pwm_us(&settings.ekf.params);
@@ -100,6 +154,28 @@ mod tests {
     use super::*;
     use heli_control::FailsafeReason;
     use nalgebra::Vector3;
+
+    /// A design that fails on values the loader accepted names the file and the keys it is made
+    /// of (it said "controller: LQR gain does not stabilise the model", and nothing else).
+    #[test]
+    fn a_failed_design_names_the_file_and_the_keys() {
+        let e = AutopilotError {
+            path: "/etc/heli/x.toml".into(),
+            error: heli_control::ControlError::NotStabilising {
+                spectral_radius: 1.02,
+            },
+        };
+        let m = e.to_string();
+        assert!(
+            m.starts_with("/etc/heli/x.toml: control.q, control.r: the controller cannot be designed (LQR gain does not stabilise"),
+            "{m}"
+        );
+        let trim = AutopilotError {
+            path: "x.toml".into(),
+            error: heli_control::ControlError::Trim(heli_model::trim::TrimError::Singular),
+        };
+        assert!(trim.to_string().starts_with("x.toml: airframe: "), "{trim}");
+    }
 
     #[test]
     fn after_a_failsafe_the_controller_takes_the_servos_back_from_the_hover_trim() {

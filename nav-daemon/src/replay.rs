@@ -123,7 +123,7 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
         writeln!(c, "t_s,seq,mode,lat_us,lon_us,col_us,ped_us,throttle_us").map_err(io_err)?;
     }
     let autopilot = crate::autopilot::from_settings(&s)
-        .map_err(|e| ReplayError::Settings(SettingsError::Config(format!("controller: {e}"))))?;
+        .map_err(|e| ReplayError::Settings(SettingsError::Config(e.to_string())))?;
     let mut nav = NavLoop::new(s.ekf, s.measure, autopilot).with_pedal(s.pedal);
     let mut decoder = StreamDecoder::<SensorFrame>::new();
     for frame in decoder

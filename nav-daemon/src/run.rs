@@ -138,7 +138,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         writeln!(out, "{}", estimate_csv_header()).map_err(|e| RunError::Io(p.clone(), e))?;
     }
     let autopilot = crate::autopilot::from_settings(&s)
-        .map_err(|e| RunError::Settings(SettingsError::Config(format!("controller: {e}"))))?;
+        .map_err(|e| RunError::Settings(SettingsError::Config(e.to_string())))?;
     if s.ekf.mag_reference == heli_ekf::filter::MagReference::Learn {
         log::warn!(
             "estimator.mag_reference_ut = \"learn\": the heading at power-up is \

@@ -49,6 +49,9 @@ pub struct Settings {
     pub pedal: heli_model::PedalInput,
     /// The controller (`None`: estimate only, the pilot keeps the servos).
     pub control: Option<ControlSettings>,
+    /// The file these settings came from (for the errors of what is derived from them: the
+    /// controller's design).
+    pub source_path: std::path::PathBuf,
 }
 
 /// Settings from `config` (or the paper airframe's defaults), with an optional process-model override.
@@ -89,6 +92,7 @@ fn from_file(path: &Path) -> Result<Settings, SettingsError> {
 
 /// Maps the file's sections onto the loop's pieces.
 fn from_config(cfg: heli_config::DaemonConfig) -> Settings {
+    let source_path = cfg.source_path.clone();
     let baro_reference_pa = match cfg.baro.reference {
         heli_config::BaroReference::Pa(pa) => pa,
         // The filter takes the first reading as its zero either way; the ISA reference only sets
@@ -144,6 +148,7 @@ fn from_config(cfg: heli_config::DaemonConfig) -> Settings {
             hover_point,
             actuators,
         }),
+        source_path,
     }
 }
 

@@ -15,12 +15,14 @@ pub(crate) enum Rule {
     Positive,
     /// ≥ 0.
     NonNegative,
-    /// > 0 and ≤ the bound.
-    PositiveAtMost(f64),
     /// In [lo, hi].
     Range(f64, f64),
-    /// Strictly between 0 and 1.
+    /// A gate's probability: from 0.5 (a gate rejecting half of good data is no gate) to
+    /// 1 − 10⁻⁹ (beyond it the χ² quantile accepts anything).
     Probability,
+    /// Either sign, its magnitude in [lo, hi] (a gain whose sign is the airframe's convention and
+    /// whose zero would leave a channel dead).
+    Magnitude(f64, f64),
 }
 
 /// A number's rule and unit (in words, as it reads after "a positive number of": "kilograms",
@@ -47,9 +49,15 @@ impl Num {
             Rule::Finite => format!("a finite number{of}"),
             Rule::Positive => format!("a positive number{of}"),
             Rule::NonNegative => format!("a non-negative number{of}"),
-            Rule::PositiveAtMost(hi) => format!("a positive number{of}, at most {hi}"),
-            Rule::Range(lo, hi) => format!("a number{of} from {lo} to {hi}"),
-            Rule::Probability => "a probability strictly between 0 and 1".to_owned(),
+            Rule::Range(lo, hi) => format!("a number{of} from {} to {}", short(lo), short(hi)),
+            Rule::Probability => "a probability from 0.5 to 0.999999999".to_owned(),
+            Rule::Magnitude(lo, hi) => {
+                format!(
+                    "a number{of} of either sign, its magnitude from {} to {}",
+                    short(lo),
+                    short(hi)
+                )
+            }
         }
     }
 
@@ -59,10 +67,19 @@ impl Num {
                 Rule::Finite => true,
                 Rule::Positive => v > 0.0,
                 Rule::NonNegative => v >= 0.0,
-                Rule::PositiveAtMost(hi) => v > 0.0 && v <= hi,
                 Rule::Range(lo, hi) => (lo..=hi).contains(&v),
-                Rule::Probability => v > 0.0 && v < 1.0,
+                Rule::Probability => (0.5..=0.999_999_999).contains(&v),
+                Rule::Magnitude(lo, hi) => (lo..=hi).contains(&v.abs()),
             }
+    }
+}
+
+/// A bound as it reads best: 1e-8 rather than 0.00000001, 1e6 rather than 1000000.
+fn short(x: f64) -> String {
+    if x != 0.0 && (x.abs() < 1e-3 || x.abs() >= 1e6) {
+        format!("{x:e}")
+    } else {
+        x.to_string()
     }
 }
 

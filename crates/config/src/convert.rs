@@ -5,6 +5,7 @@ use std::path::Path;
 use heli_ekf::aids::Source;
 use heli_ekf::filter::{EkfConfig, MagReference, NotchConfig};
 use heli_ekf::process::{ImuInputNoise, ProcessModel};
+use heli_model::controls::THROTTLE;
 use heli_model::state as s;
 use heli_model::{ParamError, Parameters};
 use heli_sensors::gx1::{GainScales, TickPeriod};
@@ -167,70 +168,106 @@ fn airframe(cx: Ctx<'_>, a: Option<&raw::RawAirframe>) -> R<Parameters> {
         g: req("g_mps2", &a.g_mps2, num(Range(9.7, 9.9), "m/s²"))?,
         mass: req("mass_kg", &a.mass_kg, num(Range(0.5, 200.0), unit::KG))?,
         inertia: inertia(cx, &a.inertia_kgm2)?,
-        rotor_radius: req("rotor_radius_m", &a.rotor_radius_m, num(Positive, unit::M))?,
-        h: req("h_m", &a.h_m, num(NonNegative, unit::M))?,
-        x_h: req("x_h_m", &a.x_h_m, num(Finite, unit::M))?,
-        omega: req("omega_radps", &a.omega_radps, num(Positive, unit::RADPS))?,
+        rotor_radius: req(
+            "rotor_radius_m",
+            &a.rotor_radius_m,
+            num(Range(0.2, 5.0), unit::M),
+        )?,
+        h: req("h_m", &a.h_m, num(Range(0.02, 1.5), unit::M))?,
+        x_h: req("x_h_m", &a.x_h_m, num(Range(-0.5, 0.5), unit::M))?,
+        omega: req(
+            "omega_radps",
+            &a.omega_radps,
+            num(Range(50.0, 400.0), unit::RADPS),
+        )?,
         k_beta: req(
             "k_beta_nm_per_rad",
             &a.k_beta_nm_per_rad,
-            num(NonNegative, "N·m per rad"),
+            num(Range(0.0, 1000.0), "N·m per rad"),
         )?,
-        tau_f: req("tau_f_s", &a.tau_f_s, num(Positive, unit::S))?,
-        gamma: req("gamma", &a.gamma, num(Positive, ""))?,
-        i_beta: req("i_beta_kgm2", &a.i_beta_kgm2, num(Positive, unit::KGM2))?,
-        c_r: req("c_r_kgm2", &a.c_r_kgm2, num(NonNegative, unit::KGM2))?,
-        tau_s: req("tau_s_s", &a.tau_s_s, num(Positive, unit::S))?,
+        tau_f: req("tau_f_s", &a.tau_f_s, num(Range(0.02, 0.5), unit::S))?,
+        gamma: req("gamma", &a.gamma, num(Range(0.5, 15.0), ""))?,
+        i_beta: req(
+            "i_beta_kgm2",
+            &a.i_beta_kgm2,
+            num(Range(1e-4, 20.0), unit::KGM2),
+        )?,
+        c_r: req("c_r_kgm2", &a.c_r_kgm2, num(Range(0.0, 5.0), unit::KGM2))?,
+        tau_s: req("tau_s_s", &a.tau_s_s, num(Range(0.05, 2.0), unit::S))?,
         a_lon: req(
             "a_lon_rad_per_us",
             &a.a_lon_rad_per_us,
-            num(Finite, unit::RAD_PER_US),
+            num(Magnitude(2e-5, 2e-3), unit::RAD_PER_US),
         )?,
         b_lat: req(
             "b_lat_rad_per_us",
             &a.b_lat_rad_per_us,
-            num(Finite, unit::RAD_PER_US),
+            num(Magnitude(2e-5, 2e-3), unit::RAD_PER_US),
         )?,
         c_lon: req(
             "c_lon_rad_per_us",
             &a.c_lon_rad_per_us,
-            num(Finite, unit::RAD_PER_US),
+            num(Magnitude(2e-5, 2e-3), unit::RAD_PER_US),
         )?,
         d_lat: req(
             "d_lat_rad_per_us",
             &a.d_lat_rad_per_us,
-            num(Finite, unit::RAD_PER_US),
+            num(Magnitude(2e-5, 2e-3), unit::RAD_PER_US),
         )?,
         k_c: req(
             "k_c_us_per_rad",
             &a.k_c_us_per_rad,
-            num(Finite, unit::US_PER_RAD),
+            num(Magnitude(400.0, 40_000.0), unit::US_PER_RAD),
         )?,
         k_d: req(
             "k_d_us_per_rad",
             &a.k_d_us_per_rad,
-            num(Finite, unit::US_PER_RAD),
+            num(Magnitude(400.0, 40_000.0), unit::US_PER_RAD),
         )?,
         z_col: req(
             "z_col_mps2_per_us",
             &a.z_col_mps2_per_us,
-            num(Positive, unit::MPS2_PER_US),
+            num(Range(1e-3, 0.2), unit::MPS2_PER_US),
         )?,
-        col_s: req("col_s_us", &a.col_s_us, num(Finite, unit::US))?,
-        col_ge: req("col_ge_us", &a.col_ge_us, num(NonNegative, unit::US))?,
-        z_ge: req("z_ge_m", &a.z_ge_m, num(Positive, unit::M))?,
-        z_ground: req("z_ground_m", &a.z_ground_m, num(Finite, unit::M))?,
+        col_s: req(
+            "col_s_us",
+            &a.col_s_us,
+            num(Range(-1000.0, 1000.0), unit::US),
+        )?,
+        col_ge: req("col_ge_us", &a.col_ge_us, num(Range(0.0, 500.0), unit::US))?,
+        z_ge: req("z_ge_m", &a.z_ge_m, num(Range(0.05, 5.0), unit::M))?,
+        z_ground: req(
+            "z_ground_m",
+            &a.z_ground_m,
+            num(Range(-100.0, 100.0), unit::M),
+        )?,
         y_ped: req(
             "y_ped_mps2_per_us",
             &a.y_ped_mps2_per_us,
-            num(Positive, unit::MPS2_PER_US),
+            num(Range(1e-4, 0.1), unit::MPS2_PER_US),
         )?,
-        l_ped: req("l_ped_m", &a.l_ped_m, num(Positive, unit::M))?,
-        h_tail: req("h_tail_m", &a.h_tail_m, num(Finite, unit::M))?,
-        delta_peds: req("delta_peds_us", &a.delta_peds_us, num(Finite, unit::US))?,
-        tau_force: req("tau_force_s", &a.tau_force_s, num(Positive, unit::S))?,
-        tau_torque: req("tau_torque_s", &a.tau_torque_s, num(Positive, unit::S))?,
-        tau_ground: req("tau_ground_s", &a.tau_ground_s, num(Positive, unit::S))?,
+        l_ped: req("l_ped_m", &a.l_ped_m, num(Range(0.1, 5.0), unit::M))?,
+        h_tail: req("h_tail_m", &a.h_tail_m, num(Range(-1.0, 1.0), unit::M))?,
+        delta_peds: req(
+            "delta_peds_us",
+            &a.delta_peds_us,
+            num(Range(-1000.0, 1000.0), unit::US),
+        )?,
+        tau_force: req(
+            "tau_force_s",
+            &a.tau_force_s,
+            num(Range(0.05, 100.0), unit::S),
+        )?,
+        tau_torque: req(
+            "tau_torque_s",
+            &a.tau_torque_s,
+            num(Range(0.05, 100.0), unit::S),
+        )?,
+        tau_ground: req(
+            "tau_ground_s",
+            &a.tau_ground_s,
+            num(Range(0.01, 10.0), unit::S),
+        )?,
         pwm_neutral_us: {
             let key = "airframe.pwm_neutral_us";
             let what = "pulse widths in µs (lat, lon, col, ped, throttle), each from 500 to 2500";
@@ -296,7 +333,7 @@ fn airframe_key(field: &str) -> &str {
 /// definite.
 fn inertia(cx: Ctx<'_>, v: &Leaf) -> R<Matrix3<f64>> {
     let key = "airframe.inertia_kgm2";
-    let expected = "a symmetric positive-definite 3×3 matrix of kg·m² ([[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz], [Ixz, Iyz, Izz]])";
+    let expected = "a symmetric 3×3 matrix of kg·m² ([[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz], [Ixz, Iyz, Izz]]) whose principal moments are from 0.001 to 500 kg·m²";
     let v = v.as_ref().ok_or_else(|| cx.missing(key, expected))?;
     let rows: [[f64; 3]; 3] = cx.array(key, v, "rows of 3 numbers of kg·m²", |k, row| {
         cx.array(k, row, "numbers of kg·m²", |k, x| {
@@ -305,7 +342,11 @@ fn inertia(cx: Ctx<'_>, v: &Leaf) -> R<Matrix3<f64>> {
     })?;
     let m = Matrix3::from_fn(|i, j| rows[i][j]);
     let symmetric = (m - m.transpose()).amax() <= 1e-12 * m.amax();
-    if !symmetric || m.cholesky().is_none() {
+    // Principal moments of a 0.5-200 kg helicopter: a 0.5 kg one has ~0.005 kg·m² in roll, a
+    // 200 kg one ~100 kg·m² in yaw.
+    let principal = m.symmetric_eigenvalues();
+    let moments_ok = principal.iter().all(|v| (1e-3..=500.0).contains(v));
+    if !symmetric || !moments_ok || m.cholesky().is_none() {
         return Err(cx.invalid(key, expected, show(v)));
     }
     Ok(m)
@@ -327,7 +368,7 @@ fn estimator(cx: Ctx<'_>, e: Option<&raw::RawEstimator>, ekf: &mut EkfConfig) ->
         "estimator.history_s",
         &e.history_s,
         ekf.history_s,
-        num(Rule::PositiveAtMost(10.0), unit::S),
+        num(Rule::Range(0.3, 10.0), unit::S),
     )?;
     if let Some(v) = &e.mag_reference_ut {
         let key = "estimator.mag_reference_ut";
@@ -439,9 +480,11 @@ fn groups(
         // Every group's σ has a physical ceiling: beyond it the filter is blind (a process noise
         // of 1e200 froze the estimate at 0 while it said it was healthy).
         let ceiling = group_ceiling(name, per_root_s);
+        // …and a floor for a standard deviation: 10⁻⁶ of its unit (squared, 10⁻¹² still adds to
+        // a covariance without vanishing in f64).
         let rule = match rule {
             Rule::NonNegative => Rule::Range(0.0, ceiling),
-            Rule::Positive => Rule::PositiveAtMost(ceiling),
+            Rule::Positive => Rule::Range(1e-6, ceiling),
             other => other,
         };
         if let Some(v) = group_leaf(g, name) {
@@ -454,15 +497,33 @@ fn groups(
     Ok(())
 }
 
+/// The range of a `[noise]` scalar (docs/config.md).
+fn noise_range(key: &str) -> (f64, f64) {
+    match key {
+        "accel_sigma_mps2" => (0.01, 10.0),
+        "gyro_sigma_radps" => (1e-4, 1.0),
+        "mag_sigma_ut" => (0.01, 20.0),
+        "baro_sigma_m" => (0.01, 20.0),
+        "baro_drift_sigma_m" => (0.01, 20.0),
+        "gps_pos_sigma_min_m" => (0.01, 50.0),
+        "gps_vel_sigma_min_mps" => (0.01, 10.0),
+        "imu_accel_density_mps2_per_rthz" => (1e-4, 1.0),
+        _ => (1e-5, 0.1),
+    }
+}
+
 /// `[noise]`.
 fn noise(cx: Ctx<'_>, n: Option<&raw::RawNoise>, ekf: &mut EkfConfig) -> R<()> {
     let Some(n) = n else { return Ok(()) };
+    // Each σ from what the best sensor of its kind achieves (a σ of 1e-300 squared is 0, a
+    // division by zero) to what no usable one exceeds.
     let pos = |key: &str, v: &Leaf, default: f64, unit: &'static str| {
+        let (lo, hi) = noise_range(key);
         cx.opt_number(
             &format!("noise.{key}"),
             v,
             default,
-            num(Rule::Positive, unit),
+            num(Rule::Range(lo, hi), unit),
         )
     };
     ekf.accel_sigma_mps2 = pos(
@@ -598,7 +659,7 @@ fn gates(cx: Ctx<'_>, g: Option<&raw::RawGates>, ekf: &mut EkfConfig) -> R<()> {
         "gates.gps_max_p_acc_m",
         &g.gps_max_p_acc_m,
         ekf.gps_max_p_acc_m,
-        num(Rule::Positive, unit::M),
+        num(Rule::Range(1.0, 1000.0), unit::M),
     )?;
     Ok(())
 }
@@ -628,7 +689,7 @@ fn imu(cx: Ctx<'_>, m: Option<&raw::RawImu>, ekf: &mut EkfConfig) -> R<(GainScal
     }
     if let Some(v) = &m.tick_period_us {
         let key = "imu.tick_period_us";
-        let n = num(Rule::PositiveAtMost(1e6), unit::US);
+        let n = num(Rule::Range(1.0, 1e6), unit::US);
         let us = cx.number(key, v, n)?;
         let cycles = us * 10.0;
         if (cycles - cycles.round()).abs() > 1e-6 * cycles.max(1.0) {
@@ -648,7 +709,7 @@ fn imu(cx: Ctx<'_>, m: Option<&raw::RawImu>, ekf: &mut EkfConfig) -> R<(GainScal
         "imu.rate_hz",
         &m.rate_hz,
         ekf.imu_rate_hz,
-        num(Rule::PositiveAtMost(1000.0), unit::HZ),
+        num(Rule::Range(10.0, 1000.0), unit::HZ),
     )?;
     if let Some(list) = &m.notches {
         let nyquist = ekf.imu_rate_hz / 2.0;
@@ -658,9 +719,9 @@ fn imu(cx: Ctx<'_>, m: Option<&raw::RawImu>, ekf: &mut EkfConfig) -> R<(GainScal
             let centre_hz = cx.req_number(
                 &key("centre_hz"),
                 &n.centre_hz,
-                num(Rule::Positive, unit::HZ),
+                num(Rule::Range(0.5, 1000.0), unit::HZ),
             )?;
-            let bw = num(Rule::Positive, unit::HZ);
+            let bw = num(Rule::Range(0.1, 1000.0), unit::HZ);
             let bandwidth_hz = cx.req_number(&key("bandwidth_hz"), &n.bandwidth_hz, bw)?;
             if bandwidth_hz >= nyquist {
                 return Err(cx.invalid(
@@ -807,7 +868,7 @@ fn control(
                 "control.hover_ned_m",
                 v,
                 "numbers of metres (north, east, down)",
-                |k, x| cx.number(k, x, num(Rule::Finite, unit::M)),
+                |k, x| cx.number(k, x, num(Rule::Range(-1000.0, 1000.0), unit::M)),
             )?;
         }
         let yaw = cx.opt_number(
@@ -828,7 +889,7 @@ fn control(
             "control.max_distance_m",
             &c.max_distance_m,
             out.max_distance_m,
-            num(Rule::Positive, unit::M),
+            num(Rule::Range(1.0, 1000.0), unit::M),
         )?;
         if let Some(q) = &c.q {
             let w = &mut out.q;
@@ -839,11 +900,14 @@ fn control(
                 ("rates", &q.rates, &mut w.rates),
                 ("rotor", &q.rotor, &mut w.rotor),
             ] {
+                // Every state but the rotor's must be weighted, or its mode is undetectable and the
+                // design has no stabilising gain; 10⁴ is a hundred times the attitude's default.
+                let lo = if name == "rotor" { 0.0 } else { 1e-3 };
                 *slot = cx.opt_number(
                     &format!("control.q.{name}"),
                     leaf,
                     *slot,
-                    num(Rule::NonNegative, "1/(state unit)²"),
+                    num(Rule::Range(lo, 1e4), "1/(state unit)²"),
                 )?;
             }
         }
@@ -859,7 +923,7 @@ fn control(
                     &format!("control.r.{name}"),
                     leaf,
                     *slot,
-                    num(Rule::Positive, "1/µs²"),
+                    num(Rule::Range(1e-8, 1.0), "1/µs²"),
                 )?;
             }
         }
@@ -879,7 +943,7 @@ fn control(
                     &format!("control.pwm.{name}.rate_us_per_s"),
                     &ch.rate_us_per_s,
                     limits.rate_us_per_s,
-                    num(Rule::Positive, "µs per second"),
+                    num(Rule::Range(10.0, 100_000.0), "µs per second"),
                 )?;
             }
         }
@@ -924,6 +988,77 @@ fn control(
             ),
             format!("{:?}", out.hover_ned_m),
         ));
+    }
+    // The hover trim (the controller's linearisation point): it must exist, and each of its four
+    // widths lie inside the commanded limits with a tenth of the span to spare each side — the
+    // controller needs room around its trim, and an airframe whose hover needs a width the servos
+    // may not reach cannot hover. Each key is checked against its own range above; this is where
+    // their combination is (a cyclic of 2e-5 rad/µs on a hub without spring cannot hold the tail
+    // rotor's roll moment within the servo's travel).
+    let trim =
+        heli_model::trim::hover_trim(params, nalgebra::Vector3::new(n, e, d), out.hover_yaw_rad)
+            .map_err(|err| {
+                cx.invalid(
+            "airframe",
+            "an airframe that can hover at control.hover_ned_m (a hover trim: cyclic authority \
+             a_lon/b_lat/c_lon/d_lat with k_beta_nm_per_rad and h_m against the tail rotor's \
+             y_ped_mps2_per_us, l_ped_m and h_tail_m)",
+            err.to_string(),
+        )
+            })?;
+    let widths = trim.controls.to_pwm_us(params);
+    let deltas = trim.controls.to_array();
+    let channel_keys = [
+        "airframe.b_lat_rad_per_us, d_lat_rad_per_us, k_d_us_per_rad (the lateral cyclic's authority against the tail rotor's roll moment: y_ped_mps2_per_us, h_tail_m, k_beta_nm_per_rad, h_m) and pwm_neutral_us[0]",
+        "airframe.a_lon_rad_per_us, c_lon_rad_per_us, k_c_us_per_rad (the longitudinal cyclic's authority against the CG offset x_h_m: k_beta_nm_per_rad, h_m) and pwm_neutral_us[1]",
+        "airframe.col_s_us (the hover collective, less the ground effect col_ge_us, z_ge_m at the hover height) and pwm_neutral_us[2]",
+        "airframe.delta_peds_us (the hover pedal) and pwm_neutral_us[3]",
+    ];
+    for (k, keys) in channel_keys.iter().enumerate() {
+        let name = SERVO_CHANNEL_NAMES[k];
+        let limits = out.pwm[k];
+        let (lo, hi) = (f64::from(limits.min_us), f64::from(limits.max_us));
+        let margin = 0.1 * (hi - lo);
+        if !(lo + margin..=hi - margin).contains(&widths[k]) {
+            let key = keys
+                .split(' ')
+                .next()
+                .unwrap_or("airframe")
+                .trim_end_matches(',');
+            return Err(cx.invalid(
+                key,
+                format!(
+                    "a hover trim whose {name} width lies from {} to {} µs (control.pwm.{name} with a tenth of its span to spare); the keys that set it: {keys}",
+                    lo + margin,
+                    hi - margin
+                ),
+                format!("a trim of {:.1} µs, a width of {:.1} µs", deltas[k], widths[k]),
+            ));
+        }
+    }
+    // The controller's fixed commands (on the skids, the flight throttle) follow the trims: each
+    // must lie inside its channel's commanded limits, or the controller cannot be built.
+    let fixed = heli_control::Limits::default().for_airframe(params);
+    let mut widths: Vec<(usize, &str, f64)> = (0..SERVO_CHANNELS)
+        .map(|k| (k, "on the skids", fixed.ground_pwm_us[k]))
+        .collect();
+    widths.push((THROTTLE, "in flight", fixed.throttle_flight_us));
+    for (k, when, width) in widths {
+        let limits = out.pwm[k];
+        let name = SERVO_CHANNEL_NAMES[k];
+        let (lo, hi) = (f64::from(limits.min_us), f64::from(limits.max_us));
+        if !(lo..=hi).contains(&width) {
+            return Err(cx.invalid(
+                &format!("airframe.pwm_neutral_us[{k}]"),
+                format!(
+                    "a neutral whose fixed command {when} (the paper airframe's, carried to this trim and sense) lies inside control.pwm.{name} ({lo} to {hi} µs)"
+                ),
+                format!(
+                    "{}, which puts it at {width} µs",
+                    params.pwm_neutral_us[k]
+                ),
+            ));
+        }
     }
     Ok(out)
 }

@@ -336,7 +336,7 @@ fn missing_required_key() {
         &err,
         &path,
         Some("imu.notches[0].bandwidth_hz"),
-        "imu.notches[0].bandwidth_hz: missing, expected a positive number of hertz",
+        "imu.notches[0].bandwidth_hz: missing, expected a number of hertz from 0.1 to 1000",
     );
 }
 
@@ -403,8 +403,8 @@ fn wrong_types_are_invalid_with_their_key() {
 #[test]
 fn out_of_range_values_are_rejected_with_their_key() {
     let cases: &[(&str, &str, &str)] = &[
-        ("[gates]\nbaro = 1.0", "gates.baro", "expected a probability strictly between 0 and 1, found 1.0"),
-        ("[gates]\ngps_pos = 0", "gates.gps_pos", "expected a probability strictly between 0 and 1, found 0"),
+        ("[gates]\nbaro = 1.0", "gates.baro", "expected a probability from 0.5 to 0.999999999, found 1.0"),
+        ("[gates]\ngps_pos = 0", "gates.gps_pos", "expected a probability from 0.5 to 0.999999999, found 0"),
         (
             "[serial]\nbaud = 12345",
             "serial.baud",
@@ -423,17 +423,17 @@ fn out_of_range_values_are_rejected_with_their_key() {
         (
             "[imu]\nnotches = [{ centre_hz = 0.0, bandwidth_hz = 4.0 }]",
             "imu.notches[0].centre_hz",
-            "expected a positive number of hertz, found 0.0",
+            "expected a number of hertz from 0.5 to 1000, found 0.0",
         ),
         (
             "[imu]\nnotches = [{ centre_hz = 25.0, bandwidth_hz = 40.0 }]",
             "imu.notches[0].bandwidth_hz",
-            "expected a positive number of hertz below half the IMU rate (37.5), found 40",
+            "expected a number of hertz from 0.1 to 1000 below half the IMU rate (37.5), found 40",
         ),
         (
             "[imu]\ntick_period_us = 6553.65",
             "imu.tick_period_us",
-            "expected a positive number of microseconds, at most 1000000, a whole number of 0.1 µs (10 MHz clock cycles), found 6553.65",
+            "expected a number of microseconds from 1 to 1e6, a whole number of 0.1 µs (10 MHz clock cycles), found 6553.65",
         ),
         (
             "[imu]\ngain_scales = { mag = 0 }",
@@ -473,7 +473,7 @@ fn out_of_range_values_are_rejected_with_their_key() {
         (
             "[noise]\nbaro_sigma_m = 0",
             "noise.baro_sigma_m",
-            "expected a positive number of metres, found 0",
+            "expected a number of metres from 0.01 to 20, found 0",
         ),
         (
             "[noise.p0_sigma]\nattitude = 2.0",
@@ -500,7 +500,7 @@ fn out_of_range_values_are_rejected_with_their_key() {
         (
             "[noise.p_max_sigma]\nvelocity = 5000.0",
             "noise.p_max_sigma.velocity",
-            "expected a positive number of m/s, at most 1000, found 5000.0",
+            "expected a number of m/s from 1e-6 to 1000, found 5000.0",
         ),
         (
             "[control]\nmax_tilt_deg = 0.001",
@@ -525,7 +525,7 @@ fn out_of_range_values_are_rejected_with_their_key() {
         (
             "[control.pwm.ped]\nrate_us_per_s = 0",
             "control.pwm.ped.rate_us_per_s",
-            "expected a positive number of µs per second, found 0",
+            "expected a number of µs per second from 10 to 100000, found 0",
         ),
         (
             "[control]\nmax_tilt_deg = 90",
@@ -540,7 +540,7 @@ fn out_of_range_values_are_rejected_with_their_key() {
         (
             "[control.r]\ncol = 0",
             "control.r.col",
-            "expected a positive number of 1/µs², found 0",
+            "expected a number of 1/µs² from 1e-8 to 1, found 0",
         ),
         (
             "[baro]\nreference_pa = 1013.25",
@@ -560,9 +560,9 @@ fn out_of_range_values_are_rejected_with_their_key() {
 #[test]
 fn airframe_values_out_of_range_are_rejected_with_their_key() {
     let cases = [
-        ("tau_f_s = 0.1", "tau_f_s = 0", "airframe.tau_f_s", "expected a positive number of seconds, found 0"),
+        ("tau_f_s = 0.1", "tau_f_s = 0", "airframe.tau_f_s", "expected a number of seconds from 0.02 to 0.5, found 0"),
         ("g_mps2 = 9.81", "g_mps2 = 98.1", "airframe.g_mps2", "expected a number of m/s² from 9.7 to 9.9, found 98.1"),
-        ("z_ge_m = 0.5", "z_ge_m = -0.5", "airframe.z_ge_m", "expected a positive number of metres, found -0.5"),
+        ("z_ge_m = 0.5", "z_ge_m = -0.5", "airframe.z_ge_m", "expected a number of metres from 0.05 to 5, found -0.5"),
         (
             "pwm_neutral_us = [1500.0, 1500.0, 900.0, 1500.0, 1100.0]",
             "pwm_neutral_us = [1500.0, 1500.0, 90000.0, 1500.0, 1100.0]",
@@ -573,7 +573,7 @@ fn airframe_values_out_of_range_are_rejected_with_their_key() {
             "[0.0, 0.34, 0.0],",
             "[0.0, -0.34, 0.0],",
             "airframe.inertia_kgm2",
-            "expected a symmetric positive-definite 3×3 matrix of kg·m² ([[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz], [Ixz, Iyz, Izz]]), found [[0.18, 0.0, 0.0], [0.0, -0.34, 0.0], [0.0, 0.0, 0.28]]",
+            "expected a symmetric 3×3 matrix of kg·m² ([[Ixx, Ixy, Ixz], [Ixy, Iyy, Iyz], [Ixz, Iyz, Izz]]) whose principal moments are from 0.001 to 500 kg·m², found [[0.18, 0.0, 0.0], [0.0, -0.34, 0.0], [0.0, 0.0, 0.28]]",
         ),
         (
             "[0.0, 0.34, 0.0],",
@@ -586,6 +586,57 @@ fn airframe_values_out_of_range_are_rejected_with_their_key() {
         let (err, path) = load_err(&format!("airframe-range-{i}"), &airframe_with(from, to));
         assert_message(&err, &path, Some(key), &format!("{key}: {rest}"));
     }
+}
+
+/// Keys each inside its range whose combination cannot hover: refused with the key of the channel
+/// that runs out of travel, and the others that set it (issue 12, finding 3: such values failed
+/// later, in the LQR design, without file or key).
+#[test]
+fn an_airframe_whose_hover_trim_leaves_the_servo_travel_is_refused_with_its_keys() {
+    let cases = [
+        // A CG 0.3 m behind the rotor axis: the paper's cyclic needs more than its travel.
+        (
+            "x_h_m = 0.019",
+            "x_h_m = -0.3",
+            "airframe.a_lon_rad_per_us",
+            "lon",
+        ),
+        // A hover collective 150 µs above a neutral of 900 µs: 1050 µs, below 1000 + 10 %.
+        (
+            "col_s_us = 610.0",
+            "col_s_us = 150.0",
+            "airframe.col_s_us",
+            "col",
+        ),
+        (
+            "delta_peds_us = 100.0",
+            "delta_peds_us = 450.0",
+            "airframe.delta_peds_us",
+            "ped",
+        ),
+    ];
+    for (i, (from, to, key, channel)) in cases.into_iter().enumerate() {
+        let (err, path) = load_err(&format!("trim-{i}"), &airframe_with(from, to));
+        assert_eq!(err.key(), Some(key), "{err}");
+        assert_eq!(err.path(), path);
+        let m = err.to_string();
+        assert!(
+            m.contains(&format!(
+                "a hover trim whose {channel} width lies from 1100 to 1900 µs"
+            )),
+            "{m}"
+        );
+    }
+    // The fixed commands: a throttle neutral of 1400 µs puts the flight throttle at 2100 µs.
+    let (err, _) = load_err(
+        "trim-throttle",
+        &airframe_with(
+            "pwm_neutral_us = [1500.0, 1500.0, 900.0, 1500.0, 1100.0]",
+            "pwm_neutral_us = [1500.0, 1500.0, 900.0, 1500.0, 1400.0]",
+        ),
+    );
+    assert_eq!(err.key(), Some("airframe.pwm_neutral_us[4]"), "{err}");
+    assert!(err.to_string().contains("in flight"), "{err}");
 }
 
 #[test]

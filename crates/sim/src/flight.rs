@@ -264,7 +264,7 @@ pub fn fly(
         .hover_point
         .and(settings.control.map(|c| c.hover_point.position_ned.into()));
     let autopilot = nav_daemon::autopilot::from_settings(&settings)
-        .map_err(|e| FlightError::Setup(format!("controller: {e}")))?;
+        .map_err(|e| FlightError::Setup(e.to_string()))?;
     let mut out = Outputs::create(&opts.out_dir)?;
     let mut peer = match opts.peer_px4 {
         // EKF2 takes the declination the World Magnetic Model gives at the site, as a PX4 user's

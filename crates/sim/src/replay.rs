@@ -497,7 +497,7 @@ pub fn replay_capture(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError
         None => None,
     };
     let autopilot = nav_daemon::autopilot::from_settings(&settings)
-        .map_err(|e| ReplayError::Setup(format!("controller: {e}")))?;
+        .map_err(|e| ReplayError::Setup(e.to_string()))?;
     let ekf_config = settings.ekf.clone();
     let process_model = settings.ekf.process_model;
     let baro_qnh_pa = settings.measure.baro_reference_pa;
