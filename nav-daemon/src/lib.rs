@@ -8,6 +8,7 @@
 
 pub mod autopilot;
 pub mod decode;
+pub mod identify;
 pub mod logging;
 pub mod measure;
 pub mod navloop;

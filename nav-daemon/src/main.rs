@@ -33,9 +33,10 @@ enum Command {
     Replay {
         /// The recording.
         capture: PathBuf,
-        /// Airframe configuration.
+        /// Airframe configuration (repeat to layer files, each over the ones before it: a
+        /// `nav-daemon identify` patch over the base).
         #[arg(long)]
-        config: Option<PathBuf>,
+        config: Vec<PathBuf>,
         /// Override the configured process model.
         #[arg(long, value_enum)]
         model: Option<Model>,
@@ -45,6 +46,20 @@ enum Command {
         /// The command frames the daemon would have sent, CSV.
         #[arg(long)]
         commands: Option<PathBuf>,
+    },
+    /// Identify the airframe's model parameters from pilot-flown recordings (docs/identification.md):
+    /// DIR/patch.toml (the identified keys, each with its 95 % interval; load it with
+    /// `--config BASE.toml --config DIR/patch.toml`) and DIR/report.md (every refusal and why).
+    Identify {
+        /// Link recordings (`nav-daemon run --record`, or `link.cap` of `heli-sim fly`).
+        #[arg(required = true)]
+        captures: Vec<PathBuf>,
+        /// The base configuration (repeat to layer files; default: the shipped one).
+        #[arg(long)]
+        config: Vec<PathBuf>,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Copy every record of a damaged capture (cut by a crash, one record header damaged) before
     /// its first damage into a new capture that replays.
@@ -63,9 +78,10 @@ enum Command {
         /// Baud rate (the MCU's link rate; one the configuration accepts).
         #[arg(long, default_value_t = 230_400, value_parser = link_baud)]
         baud: u32,
-        /// Airframe configuration.
+        /// Airframe configuration (repeat to layer files, each over the ones before it: a
+        /// `nav-daemon identify` patch over the base).
         #[arg(long)]
-        config: Option<PathBuf>,
+        config: Vec<PathBuf>,
         /// Record both directions of the link to this capture file.
         #[arg(long)]
         record: Option<PathBuf>,
@@ -161,6 +177,25 @@ fn main() -> ExitCode {
         .map(|summary| log::info!("{summary}"))
         .map_err(|e| e.to_string()),
         Command::Salvage { capture, out } => salvage(&capture, &out),
+        Command::Identify {
+            captures,
+            config,
+            out,
+        } => nav_daemon::identify::run(&captures, &config, &out).map(|id| {
+            let verdict = match &id.vertical {
+                Ok(v) => format!(
+                    "Z_col {:.5} (m/s²)/µs, Col_s {:.1} µs{}",
+                    v.z_col.value,
+                    v.col_s.value,
+                    match &v.ground_effect {
+                        Ok((c, z)) => format!(", Col_GE {:.1} µs, Z_GE {:.2} m", c.value, z.value),
+                        Err(r) => format!("; {r}"),
+                    }
+                ),
+                Err(r) => r.to_string(),
+            };
+            log::info!("{verdict}; wrote {}", out.join("patch.toml").display());
+        }),
         Command::Run {
             port,
             baud,

@@ -23,8 +23,8 @@ use crate::settings::{self, SettingsError};
 pub struct ReplayOptions {
     /// The recording.
     pub capture: PathBuf,
-    /// Airframe configuration (default: the paper airframe).
-    pub config: Option<PathBuf>,
+    /// Airframe configuration files, each over the ones before it (none: the shipped file).
+    pub config: Vec<PathBuf>,
     /// Process-model override.
     pub model: Option<ProcessModel>,
     /// Estimate CSV (default: stdout).
@@ -104,7 +104,7 @@ pub fn link_bytes(path: &PathBuf) -> Result<Vec<u8>, ReplayError> {
 
 /// Runs the replay.
 pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
-    let s = settings::load(opts.config.as_deref(), opts.model).map_err(ReplayError::Settings)?;
+    let s = settings::load_layers(&opts.config, opts.model).map_err(ReplayError::Settings)?;
     let bytes = link_bytes(&opts.capture)?;
     let open = |p: &PathBuf| {
         File::create(p)

@@ -31,8 +31,8 @@ pub struct RunOptions {
     pub port: String,
     /// Baud rate.
     pub baud: u32,
-    /// Airframe configuration.
-    pub config: Option<PathBuf>,
+    /// Airframe configuration files, each over the ones before it (none: the shipped file).
+    pub config: Vec<PathBuf>,
     /// Capture file recording both directions.
     pub record: Option<PathBuf>,
     /// Estimate CSV.
@@ -101,7 +101,7 @@ fn open(port: &str, baud: u32) -> serialport::Result<Box<dyn serialport::SerialP
 
 /// Runs until `duration_s` (or forever).
 pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
-    let s = settings::load(opts.config.as_deref(), None).map_err(RunError::Settings)?;
+    let s = settings::load_layers(&opts.config, None).map_err(RunError::Settings)?;
     let create = |p: &PathBuf| {
         File::create(p)
             .map(BufWriter::new)

@@ -66,6 +66,24 @@ pub fn load(config: Option<&Path>, model: Option<ProcessModel>) -> Result<Settin
     Ok(settings)
 }
 
+/// Settings from several files, each over the ones before it (`heli_config::load_layers`; none:
+/// the shipped file), with an optional process-model override.
+pub fn load_layers(
+    configs: &[std::path::PathBuf],
+    model: Option<ProcessModel>,
+) -> Result<Settings, SettingsError> {
+    let mut settings = match configs {
+        [] => shipped(),
+        layers => heli_config::load_layers(layers)
+            .map(from_config)
+            .map_err(|e| SettingsError::Config(e.to_string()))?,
+    };
+    if let Some(m) = model {
+        settings.ekf.process_model = m;
+    }
+    Ok(settings)
+}
+
 /// The airframe file shipped with the daemon: the defaults are this file, so that there is one source
 /// for every value (`config/paper-heli.toml`).
 const SHIPPED: &str = include_str!("../../config/paper-heli.toml");

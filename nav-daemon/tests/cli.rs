@@ -67,3 +67,89 @@ fn nonsense_durations_and_bauds_are_refused_with_what_was_expected() {
         );
     }
 }
+
+/// A log reader that stops reading (a hung journald, a paused `| tee`): its pipe fills, and the
+/// next log line used to block the daemon, loop and all (the soak found it stopped after ~5 min of
+/// health lines). With stderr non-blocking the line is dropped and the run ends on time.
+#[test]
+fn a_stalled_log_reader_does_not_stall_the_daemon() {
+    use std::io::Write;
+    use std::os::fd::AsRawFd;
+    let (reader, mut writer) = std::io::pipe().expect("a pipe");
+    let fd = writer.as_raw_fd();
+    // Fill the pipe to the brim, then make it blocking again, as a reader that sleeps leaves it.
+    // SAFETY: fcntl on a pipe this test owns.
+    #[allow(unsafe_code)]
+    let set_nonblocking = |on: bool| unsafe {
+        let flags = libc::fcntl(fd, libc::F_GETFL);
+        let flags = if on {
+            flags | libc::O_NONBLOCK
+        } else {
+            flags & !libc::O_NONBLOCK
+        };
+        assert_eq!(libc::fcntl(fd, libc::F_SETFL, flags), 0);
+    };
+    set_nonblocking(true);
+    let chunk = [b'x'; 4096];
+    let mut filled = 0;
+    while let Ok(n) = writer.write(&chunk) {
+        filled += n;
+    }
+    set_nonblocking(false);
+    assert!(filled >= 4096, "the pipe took {filled} bytes");
+    let mut child = Command::new(DAEMON)
+        .args([
+            "run",
+            "--port",
+            "/nonexistent/tty-heli",
+            "--duration-s",
+            "1.2",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(writer))
+        .spawn()
+        .expect("the daemon starts");
+    let start = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        if start.elapsed() > Duration::from_secs(15) {
+            let _ = child.kill();
+            panic!("the daemon blocked on its full log pipe");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!(status.code(), Some(0), "{status}");
+    assert!(start.elapsed() < Duration::from_secs(10));
+    drop(reader);
+}
+
+/// `nav-daemon identify` on the bundled sample (2 s on the skids): nothing is excited, so nothing
+/// is identified, and the report says why instead of returning noise; the patch is loadable.
+#[test]
+fn identify_refuses_what_a_recording_on_the_skids_cannot_give() {
+    let out = std::env::temp_dir().join(format!("nav-daemon-identify-{}", std::process::id()));
+    let sample = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/data/sample-link.bin");
+    let status = Command::new(DAEMON)
+        .args(["identify", sample, "--out"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .expect("runs");
+    assert!(status.success(), "{status}");
+    let report = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    assert!(
+        report.contains("not identified") && report.contains("of level flight above"),
+        "{report}"
+    );
+    let patch = out.join("patch.toml");
+    let shipped = std::path::PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/paper-heli.toml"
+    ));
+    heli_config::load_layers(&[shipped, patch]).expect("the patch loads over the base");
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -70,6 +70,18 @@ impl ConfigError {
         }
     }
 
+    /// The same error about another file (a layered configuration: the layer that set the key).
+    pub fn with_path(mut self, new: &Path) -> Self {
+        match &mut self {
+            ConfigError::Io { path, .. }
+            | ConfigError::Syntax { path, .. }
+            | ConfigError::UnknownKey { path, .. }
+            | ConfigError::Missing { path, .. }
+            | ConfigError::Invalid { path, .. } => new.clone_into(path),
+        }
+        self
+    }
+
     /// The dotted key the error is about, if it is about one.
     pub fn key(&self) -> Option<&str> {
         match self {

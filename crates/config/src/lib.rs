@@ -303,6 +303,93 @@ pub fn load(path: &Path) -> Result<DaemonConfig, ConfigError> {
     parse_str(&text, path)
 }
 
+/// Several files, each over the ones before it: a later file's key replaces the earlier's, its
+/// tables merge into theirs (`nav-daemon identify`'s `patch.toml` over the base airframe file). Each
+/// file is checked on its own for syntax and unknown keys; the merged file is checked as one, and
+/// an error about a key names the last file that set it (the first file when none did: a missing
+/// key). `source_path` is the last file.
+pub fn load_layers(paths: &[PathBuf]) -> Result<DaemonConfig, ConfigError> {
+    let Some((last, _)) = paths.split_last() else {
+        return Err(ConfigError::Io {
+            path: PathBuf::new(),
+            source: std::io::Error::new(std::io::ErrorKind::InvalidInput, "no configuration file"),
+        });
+    };
+    if paths.len() == 1 {
+        return load(last);
+    }
+    let mut layers: Vec<(PathBuf, toml::Table)> = Vec::with_capacity(paths.len());
+    for path in paths {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let doc = toml::de::DeTable::parse(&text).map_err(|e| error::syntax(path, &text, &e))?;
+        let _: raw::RawFile =
+            toml::from_str(&text).map_err(|e| error::schema(path, &text, &doc, &e))?;
+        let table: toml::Table =
+            toml::from_str(&text).map_err(|e| error::schema(path, &text, &doc, &e))?;
+        layers.push((path.clone(), table));
+    }
+    let mut merged = toml::Table::new();
+    for (_, t) in &layers {
+        merge(&mut merged, t);
+    }
+    let text = toml::to_string(&merged).map_err(|e| ConfigError::Syntax {
+        path: last.clone(),
+        line: 0,
+        column: 0,
+        message: e.to_string(),
+    })?;
+    let raw: raw::RawFile = toml::from_str(&text).map_err(|e| ConfigError::Syntax {
+        path: last.clone(),
+        line: 0,
+        column: 0,
+        message: e.to_string(),
+    })?;
+    convert::convert(&raw, last).map_err(|e| {
+        let owner = e.key().and_then(|k| {
+            layers
+                .iter()
+                .rev()
+                .find(|(_, t)| defines(t, k))
+                .map(|(p, _)| p.clone())
+        });
+        match owner {
+            Some(p) => e.with_path(&p),
+            None => e.with_path(&layers[0].0),
+        }
+    })
+}
+
+/// Merges `over` into `into`: tables recursively, everything else replaced.
+fn merge(into: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (into.get_mut(k), v) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            _ => {
+                into.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
+/// Whether `table` sets the dotted `key` (an index `[i]` and what follows it count as the array's
+/// key; the section alone counts for a section-level error such as `airframe`).
+fn defines(table: &toml::Table, key: &str) -> bool {
+    let key = key.split('[').next().unwrap_or(key);
+    let mut t = table;
+    let parts: Vec<&str> = key.split('.').collect();
+    for (i, part) in parts.iter().enumerate() {
+        match t.get(*part) {
+            None => return false,
+            Some(toml::Value::Table(inner)) if i + 1 < parts.len() => t = inner,
+            Some(_) => return i + 1 == parts.len(),
+        }
+    }
+    true
+}
+
 /// As [`load`], for text already read; `path` is only used in errors and as `source_path`.
 pub fn parse_str(text: &str, path: &Path) -> Result<DaemonConfig, ConfigError> {
     let doc = toml::de::DeTable::parse(text).map_err(|e| error::syntax(path, text, &e))?;

@@ -794,3 +794,44 @@ fn the_magnetometer_calibration_is_read_and_checked() {
         assert!(msg.contains(&path.display().to_string()), "{body}: {msg}");
     }
 }
+
+/// `load_layers`: a patch over the base replaces its keys, keeps the rest, and an error about a key
+/// names the file that set it (the patch), not the base.
+#[test]
+fn a_patch_over_the_base_replaces_its_keys_and_its_errors_name_it() {
+    let dir = std::env::temp_dir();
+    let patch = dir.join(format!(
+        "heli-config-test-{}-patch.toml",
+        std::process::id()
+    ));
+    std::fs::write(
+        &patch,
+        "[airframe]\ncol_s_us = 640.0\n[noise]\nbaro_sigma_m = 0.7\n",
+    )
+    .unwrap();
+    let cfg =
+        heli_config::load_layers(&[shipped(), patch.clone()]).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(cfg.ekf.params.col_s, 640.0);
+    assert_eq!(cfg.ekf.baro_sigma_m, 0.7);
+    assert_eq!(cfg.ekf.params.mass, 8.8, "the base's other keys stay");
+    assert_eq!(cfg.source_path, patch);
+    std::fs::write(&patch, "[airframe]\nmass_kg = 900.0\n").unwrap();
+    let err = heli_config::load_layers(&[shipped(), patch.clone()]).expect_err("out of range");
+    assert_eq!(err.path(), patch.as_path(), "{err}");
+    assert_eq!(err.key(), Some("airframe.mass_kg"));
+    // A key the patch does not set, wrong in the base: the base is named.
+    std::fs::write(&patch, "[noise]\nbaro_sigma_m = 0.7\n").unwrap();
+    let base = dir.join(format!("heli-config-test-{}-base.toml", std::process::id()));
+    let text = std::fs::read_to_string(shipped())
+        .unwrap()
+        .replace("mass_kg = 8.8", "mass_kg = 900.0");
+    std::fs::write(&base, text).unwrap();
+    let err = heli_config::load_layers(&[base.clone(), patch.clone()]).expect_err("out of range");
+    assert_eq!(err.path(), base.as_path(), "{err}");
+    // A typo in the patch is named in the patch.
+    std::fs::write(&patch, "[airframe]\ncol_s = 640.0\n").unwrap();
+    let err = heli_config::load_layers(&[shipped(), patch.clone()]).expect_err("unknown key");
+    assert_eq!(err.path(), patch.as_path(), "{err}");
+    let _ = std::fs::remove_file(&patch);
+    let _ = std::fs::remove_file(&base);
+}

@@ -51,6 +51,9 @@ pub enum Scenario {
     BaroFailure,
     /// Manual take-off, hover and landing.
     TakeoffLanding,
+    /// A pilot's identification flight (issue 13): hops to hovers at 4, 2, 1, 0.6 and 0.3 m, each
+    /// with slow height oscillations that move the collective, landing between them.
+    Identification,
 }
 
 /// What a scenario sets up.
@@ -92,13 +95,14 @@ pub const MODE_MANUAL_US: u16 = 1100;
 
 impl Scenario {
     /// Every scenario.
-    pub const ALL: [Scenario; 6] = [
+    pub const ALL: [Scenario; 7] = [
         Scenario::Hover,
         Scenario::Forward,
         Scenario::GpsDegraded,
         Scenario::GyroFailure,
         Scenario::BaroFailure,
         Scenario::TakeoffLanding,
+        Scenario::Identification,
     ];
 
     /// The command-line name.
@@ -110,6 +114,7 @@ impl Scenario {
             Scenario::GyroFailure => "gyro-failure",
             Scenario::BaroFailure => "baro-failure",
             Scenario::TakeoffLanding => "takeoff-landing",
+            Scenario::Identification => "identification",
         }
     }
 
@@ -126,6 +131,7 @@ impl Scenario {
             Scenario::GpsDegraded => 180.0,
             Scenario::GyroFailure | Scenario::BaroFailure => 150.0,
             Scenario::TakeoffLanding => 90.0,
+            Scenario::Identification => 130.0,
         }
     }
 
@@ -218,6 +224,19 @@ impl Scenario {
             }
             Scenario::Forward => pilot_flies(sensors, forward_path),
             Scenario::TakeoffLanding => pilot_flies(sensors, takeoff_landing_path),
+            Scenario::Identification => Setup {
+                // An identification flight is flown on a calm day (docs/identification.md): in
+                // 20 km/h of gusts the pilot's collective answers the gusts as much as the
+                // deliberate moves, and a regression cannot tell them apart (Z_col 8 % low).
+                truth: TruthConfig {
+                    wind: crate::wind::WindConfig {
+                        speed_mps: IDENTIFICATION_WIND_MPS,
+                        ..truth.wind
+                    },
+                    ..truth
+                },
+                ..pilot_flies(sensors, identification_path)
+            },
         }
     }
 }
@@ -333,6 +352,62 @@ fn takeoff_landing_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
         Vector3::new(0.0, 0.0, z),
         Vector3::new(0.0, 0.0, vz),
         t_s < t0 || (t_s > t_land && z >= gear - 0.01),
+    )
+}
+
+/// The identification flight: one hop per height (m above the take-off point), each a climb at
+/// 0.5 m/s, [`IDENTIFICATION_HOVER_S`] of hover with the height oscillating (so the collective
+/// moves), a descent at 0.3 m/s and [`IDENTIFICATION_GROUND_S`] on the skids. A touchdown between
+/// hovers tells the identification where the ground is (the height estimate drifts by tenths of
+/// a metre over a minute, as much as the ground effect's decay length).
+const IDENTIFICATION_HEIGHTS_M: [f64; 5] = [4.0, 2.0, 1.0, 0.6, 0.3];
+/// The identification flight's mean wind, m/s (7 km/h; the turbulence's intensities scale with it).
+const IDENTIFICATION_WIND_MPS: f64 = 2.0;
+/// Length of each hover, s.
+const IDENTIFICATION_HOVER_S: f64 = 10.0;
+/// Period of the height oscillation in a hover, s.
+const IDENTIFICATION_PERIOD_S: f64 = 3.0;
+/// Time on the skids between hops, s.
+const IDENTIFICATION_GROUND_S: f64 = 3.0;
+
+fn identification_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
+    let gear = ON_THE_GEAR_D_M;
+    let on_gear = (Vector3::new(0.0, 0.0, gear), Vector3::zeros(), true);
+    if t_s < ENGAGE_S {
+        return on_gear;
+    }
+    let mut t = t_s - ENGAGE_S;
+    for h in IDENTIFICATION_HEIGHTS_M {
+        let (climb, descend) = (h / 0.5, h / 0.3);
+        if t < climb {
+            return ramp(0.5 * t, 0.5);
+        }
+        t -= climb;
+        if t < IDENTIFICATION_HOVER_S {
+            // ±a fifth of the height (at most 0.3 m) around it.
+            let a = (0.2 * h).min(0.3);
+            let w = std::f64::consts::TAU / IDENTIFICATION_PERIOD_S;
+            return ramp(h + a * (w * t).sin(), a * w * (w * t).cos());
+        }
+        t -= IDENTIFICATION_HOVER_S;
+        if t < descend {
+            return ramp(h - 0.3 * t, -0.3);
+        }
+        t -= descend;
+        if t < IDENTIFICATION_GROUND_S {
+            return on_gear;
+        }
+        t -= IDENTIFICATION_GROUND_S;
+    }
+    on_gear
+}
+
+/// The pilot's target at `height_m` above the take-off point, climbing at `up_mps`.
+fn ramp(height_m: f64, up_mps: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
+    (
+        Vector3::new(0.0, 0.0, -height_m),
+        Vector3::new(0.0, 0.0, -up_mps),
+        false,
     )
 }
 

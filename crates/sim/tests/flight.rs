@@ -100,7 +100,7 @@ fn the_same_seed_flies_the_same_and_the_link_replays_to_the_same_estimate() {
     assert!(status.success());
     let summary = nav_daemon::replay::replay(&nav_daemon::replay::ReplayOptions {
         capture: a.join("link.cap"),
-        config: Some(a.join(heli_sim::flight::DAEMON_CONFIG)),
+        config: vec![a.join(heli_sim::flight::DAEMON_CONFIG)],
         model: None,
         estimate: Some(replayed.clone()),
         commands: None,

@@ -1,0 +1,107 @@
+//! Identification where the truth is known (issue 13): the simulator flies its identification
+//! flight (hovers at 4, 2, 1, 0.6, 0.3 m with the collective moving) on airframes of every class
+//! of the family, with their parameters perturbed from the nominal; `nav-daemon identify`'s code
+//! fits the vertical channel from the link recording alone, and each identified parameter's 95 %
+//! interval must hold the truth's value. The ground effect is refused, naming why: our height
+//! near the ground (barometer and GPS through the kinematic filter) is good to ~0.4 m, as much as
+//! the decay length Z_GE (docs/identification.md).
+
+use std::path::PathBuf;
+
+use heli_ekf::process::ProcessModel;
+use heli_sim::flight::{fly, FlightOptions};
+use heli_sim::scenario::Scenario;
+use heli_sim::truth::perturbed_parameters;
+
+struct Case {
+    seed: u64,
+    class: &'static str,
+    /// (key, truth, value, lo, hi)
+    rows: Vec<(&'static str, f64, f64, f64, f64)>,
+    /// Why the ground effect was not identified, if it was not.
+    ground_refused: Option<String>,
+}
+
+fn identify_seed(seed: u64) -> Case {
+    let dir: PathBuf =
+        std::env::temp_dir().join(format!("heli-sim-identify-{}-{seed}", std::process::id()));
+    let scenario = Scenario::Identification;
+    let opts = FlightOptions::new(
+        scenario,
+        scenario.default_duration_s(),
+        ProcessModel::Helicopter,
+        seed,
+        &dir,
+    );
+    let result = fly(&opts, |_| {}).expect("flight");
+    let setup = scenario.setup(seed);
+    let truth = perturbed_parameters(
+        &setup.truth.nominal,
+        &setup.truth.tolerances,
+        setup.truth.seed,
+    );
+    // The user's base configuration: the airframe as flown (its nominal values and conventions).
+    let base = nav_daemon::settings::load_layers(&[dir.join("daemon.toml")], None).expect("base");
+    let id = nav_daemon::identify::identify(&[dir.join("link.cap")], &base).expect("identify");
+    let _ = std::fs::remove_dir_all(&dir);
+    let v = id.vertical.unwrap_or_else(|r| panic!("seed {seed}: {r}"));
+    assert!(!v.reversed, "seed {seed}: the base's sense is the truth's");
+    let mut rows = vec![
+        ("z_col", truth.z_col, v.z_col.value, v.z_col.lo, v.z_col.hi),
+        ("col_s", truth.col_s, v.col_s.value, v.col_s.lo, v.col_s.hi),
+    ];
+    let ground_refused = match v.ground_effect {
+        Ok((col_ge, z_ge)) => {
+            rows.push(("col_ge", truth.col_ge, col_ge.value, col_ge.lo, col_ge.hi));
+            rows.push(("z_ge", truth.z_ge, z_ge.value, z_ge.lo, z_ge.hi));
+            None
+        }
+        Err(r) => Some(r.to_string()),
+    };
+    Case {
+        seed,
+        class: result.airframe.class.name(),
+        rows,
+        ground_refused,
+    }
+}
+
+#[test]
+fn the_vertical_channel_is_identified_within_its_intervals_on_every_airframe_class() {
+    // Seeds 1, 2, 3: the paper airframe, an X-Cell class, the heavy class.
+    let cases: Vec<Case> = [1, 2, 3].map(identify_seed).into_iter().collect();
+    let mut inside = 0;
+    let mut total = 0;
+    for c in &cases {
+        for (key, truth, value, lo, hi) in &c.rows {
+            let ok = (*lo..=*hi).contains(truth);
+            println!(
+                "seed {} ({}): {key}: truth {truth:.5}, identified {value:.5} [{lo:.5}, {hi:.5}]{}",
+                c.seed,
+                c.class,
+                if ok { "" } else { "  OUTSIDE" }
+            );
+            inside += usize::from(ok);
+            total += 1;
+            // Informative, not vacuous: narrower than a tenth of the value (the family's classes
+            // differ by 20-30 %).
+            assert!(
+                hi - lo < 0.1 * truth.abs(),
+                "seed {} {key}: interval [{lo}, {hi}] wider than a tenth of the value {truth}",
+                c.seed
+            );
+        }
+    }
+    assert_eq!(inside, total, "every truth inside its 95 % interval");
+    for c in &cases {
+        // Either identified within its interval (above) or refused for the height reference.
+        if let Some(why) = &c.ground_refused {
+            println!("seed {}: {why}", c.seed);
+            assert!(
+                why.contains("height near the ground is known to"),
+                "seed {}: {why}",
+                c.seed
+            );
+        }
+    }
+}
