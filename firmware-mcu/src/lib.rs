@@ -6,6 +6,8 @@
 //! target-independent and tested on the host; `board/` is the thin layer that touches registers.
 //!
 //! * [`handoff`]: the lock-free Fig. 4 double buffer between an interrupt handler and the main loop.
+//! * [`failover`]: who drives the servos at reset, at boot and when the main loop stalls, and the
+//!   independent watchdog's setting.
 #![no_std]
 #![deny(missing_docs, unsafe_code)]
 #![cfg_attr(
@@ -19,6 +21,7 @@
 )]
 
 pub mod baro;
+pub mod failover;
 pub mod framer;
 pub mod handoff;
 pub mod inputs;
