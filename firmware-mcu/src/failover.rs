@@ -84,6 +84,11 @@ impl Failover {
         self.longest_gap_us
     }
 
+    /// When the main loop last wrote the servos, µs (0 before its first write).
+    pub fn main_loop_wrote_at_us(&self) -> u32 {
+        self.main_wrote_us
+    }
+
     /// The main loop has just written the servos at `now_us` (call it with the write, under the same
     /// lock): it owns them again.
     pub fn main_loop_wrote(&mut self, now_us: u32) {

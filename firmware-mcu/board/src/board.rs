@@ -641,31 +641,41 @@ pub struct Servos {
 }
 
 impl Servos {
-    /// Wraps the started timers and channels; every output starts with no pulse (0 µs).
+    /// Wraps the started timers and channels; the outputs start at `initial_us` (the pass-through
+    /// before any pilot pulse: the neutral widths, 0 = no pulse: the line stays low).
     pub fn new(
         tim8: PwmManager<pac::TIM8, 1_000_000>,
         tim13: PwmManager<pac::TIM13, 1_000_000>,
-        mut ch: ServoChannels,
+        ch: ServoChannels,
+        initial_us: [u16; 5],
     ) -> Self {
-        ch.0.set_duty(0);
-        ch.1.set_duty(0);
-        ch.2.set_duty(0);
-        ch.3.set_duty(0);
-        ch.4.set_duty(0);
-        ch.0.enable();
-        ch.1.enable();
-        ch.2.enable();
-        ch.3.enable();
-        ch.4.enable();
-        Self {
+        let mut s = Self {
             _tim8: tim8,
             _tim13: tim13,
             ch,
-        }
+        };
+        s.set_servo_us(initial_us);
+        s.ch.0.enable();
+        s.ch.1.enable();
+        s.ch.2.enable();
+        s.ch.3.enable();
+        s.ch.4.enable();
+        // TIM8 is an advanced timer: its outputs are driven only while BDTR.MOE is set, and the HAL
+        // sets only AOE (MOE at the next update event, 20 ms after the start; until then the four
+        // pins float). Set it now, so the lines are driven low (no pulse) from here.
+        #[allow(unsafe_code)]
+        // SAFETY: one read-modify-write of TIM8_BDTR in init, before any interrupt is enabled; TIM8
+        // is owned by `self` (through the HAL's `PwmManager`), nothing else touches it.
+        unsafe { &*pac::TIM8::ptr() }
+            .bdtr()
+            .modify(|_, w| w.moe().set_bit());
+        s
     }
 
     /// Sets the five pulse widths in µs (clamped to the period; 0 = no pulse). Takes effect at
-    /// the next period (preloaded compare registers).
+    /// the next period (preloaded compare registers). Called from the main loop and the failover
+    /// task; one out-of-line copy for both.
+    #[inline(never)]
     pub fn set_servo_us(&mut self, us: [u16; 5]) {
         let c = |v: u16| v.min(SERVO_PERIOD_US);
         self.ch.0.set_duty(c(us[0]));
@@ -674,6 +684,81 @@ impl Servos {
         self.ch.3.set_duty(c(us[3]));
         self.ch.4.set_duty(c(us[4]));
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Failover tick (TIM5), independent watchdog (IWDG), reset cause (RCC_CSR): issue 12, finding 7
+// ---------------------------------------------------------------------------------------------
+
+/// Period of the failover interrupt, µs: the granularity of the interrupt-level pass-through
+/// (`firmware_mcu::failover::Failover::on_tick`), the same as the main loop's 1 kHz servo update.
+pub const FAILOVER_TICK_US: u32 = 1_000;
+
+/// TIM5 (32-bit, APB1, no pins used) as a 1 kHz update interrupt: the failover task's clock. A timer
+/// of its own, not the RTIC monotonic: the check must run at a priority above the main loop and be
+/// independent of the async executor that the main loop's own tick runs in.
+pub struct FailoverTick {
+    tim: pac::TIM5,
+}
+
+impl FailoverTick {
+    /// Counts at 1 MHz ([`clocks::FAILOVER_TICK_PSC`]) and interrupts every [`FAILOVER_TICK_US`].
+    pub fn start(tim: pac::TIM5, rcc: &mut Rcc) -> Self {
+        <pac::TIM5 as rcc::Enable>::enable(rcc);
+        <pac::TIM5 as rcc::Reset>::reset(rcc);
+        tim.psc().write(|w| w.psc().set(clocks::FAILOVER_TICK_PSC));
+        tim.arr().write(|w| w.arr().set(FAILOVER_TICK_US - 1));
+        tim.egr().write(|w| w.ug().set_bit()); // load PSC now
+        tim.sr().write(|w| w.uif().clear());
+        tim.dier().write(|w| w.uie().set_bit());
+        tim.cr1().write(|w| w.cen().set_bit());
+        Self { tim }
+    }
+
+    /// Called from the TIM5 handler: acknowledges the update interrupt.
+    #[inline(always)]
+    pub fn on_interrupt(&mut self) {
+        self.tim.sr().write(|w| w.uif().clear());
+    }
+}
+
+/// The independent watchdog, once started: it cannot be stopped, only reloaded ([`Watchdog::feed`],
+/// from the main loop only). It runs from the LSI, so no clock failure or interrupt storm stops it.
+pub struct Watchdog {
+    iwdg: pac::IWDG,
+}
+
+impl Watchdog {
+    /// Starts the IWDG with `setting` (`firmware_mcu::failover::WATCHDOG`), frozen while a debugger
+    /// halts the core (DBGMCU_APB1_FZ.DBG_IWDG_STOP), so a breakpoint does not reset the board.
+    pub fn start(
+        iwdg: pac::IWDG,
+        dbgmcu: &pac::DBGMCU,
+        setting: firmware_mcu::failover::WatchdogSetting,
+    ) -> Self {
+        dbgmcu.apb1_fz().modify(|_, w| w.dbg_iwdg_stop().set_bit());
+        iwdg.kr().write(|w| w.key().unlock());
+        iwdg.pr().write(|w| w.pr().set(setting.pr.min(6)));
+        iwdg.rlr().write(|w| w.rl().set(setting.reload.min(0x0FFF)));
+        // PR/RLR reach the LSI domain within a few LSI cycles; the start does not wait for them
+        // (SR.PVU/RVU): the reset values (÷4, 4095: 512 ms) apply meanwhile, never a shorter period.
+        iwdg.kr().write(|w| w.key().start());
+        Self { iwdg }
+    }
+
+    /// Reloads the counter: the main loop, once per run.
+    #[inline(always)]
+    pub fn feed(&mut self) {
+        self.iwdg.kr().write(|w| w.key().feed());
+    }
+}
+
+/// RCC_CSR as the reset left it, then cleared (RMVF) so that the next boot sees only its own cause.
+/// Call before anything could reset the MCU again. QEMU 7.2 has no RCC model: 0 (cause unknown).
+pub fn take_reset_flags(rcc: &pac::RCC) -> u32 {
+    let csr = rcc.csr().read().bits();
+    rcc.csr().modify(|_, w| w.rmvf().set_bit());
+    csr
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -4,7 +4,7 @@
 //! | constant | hardware | emulator (QEMU 7.2 `netduinoplus2`) |
 //! |---|---|---|
 //! | [`rcc_config`] | HSE 8 MHz → PLL, SYSCLK 168 MHz, APB1 42 MHz, APB2 84 MHz | HSI 16 MHz, no PLL (QEMU has no RCC model: polling HSERDY/PLLRDY hangs) |
-//! | [`TIM2_PSC`] | 83 (APB1 timer clock 84 MHz → 1 MHz) | 999 (QEMU's timers count at 1 GHz whatever the RCC says) |
+//! | [`TIM2_PSC`], [`FAILOVER_TICK_PSC`] (TIM5) | 83 (APB1 timer clock 84 MHz → 1 MHz) | 999 (QEMU's timers count at 1 GHz whatever the RCC says) |
 //! | [`SYSTICK_HZ`] | 168 MHz (core clock) | 168 MHz (QEMU's fixed SysTick reference) |
 //! | [`UART_GAP_MIN_US`] | 0 | 4000 (QEMU hands a guest UART the next byte from its I/O loop, not at the baud rate) |
 
@@ -28,6 +28,10 @@ pub const TIM2_PSC: u16 = 83;
 /// TIM2 prescaler giving [`US_CLOCK_HZ`]: QEMU counts at 1 GHz / (999 + 1).
 #[cfg(feature = "emulator")]
 pub const TIM2_PSC: u16 = 999;
+
+/// TIM5 prescaler of the failover tick (`board::FailoverTick`): 1 MHz from the same APB1 timer clock
+/// as TIM2, so the same divider in both builds.
+pub const FAILOVER_TICK_PSC: u16 = TIM2_PSC;
 
 /// Input clock of SysTick (the RTIC monotonic), configured as the processor clock.
 /// Hardware: SYSCLK. QEMU 7.2: a fixed 168 MHz reference whatever the (unmodelled) RCC says.

@@ -44,6 +44,7 @@ mod app {
     use firmware_board::{board::*, clocks, now_us, stats};
     use firmware_mcu::{
         baro::{BaroScheduler, BaroStart},
+        failover::{Failover, ResetCause, WATCHDOG},
         framer::{ByteOutcome, UartFramer, GX1_FRAMING, HMR2300_FRAMING, UBX_FRAMING},
         inputs::{PwmCapture, SwitchCapture},
         mcu::{Config, Mcu, GPS_BUF, IMU_BUF, MAG_BUF},
@@ -89,8 +90,12 @@ mod app {
         mag: SensorUart<pac::UART4>,
         /// Link transmit buffer: filled by the main loop, emptied by the USART1 handler.
         link_tx: LinkTx,
-        /// Servo outputs (main loop only today; shared so a later failsafe path can reach them).
+        /// Servo outputs: written by the main loop, and by the failover task while the main loop
+        /// has not started or has stalled. Always locked together with `failover`.
         servos: Servos,
+        /// Who writes the servos (`firmware_mcu::failover`): the main loop marks each write, the
+        /// failover task decides from that whether to pass the pilot through itself.
+        failover: Failover,
     }
 
     /// Resources owned by one task.
@@ -116,6 +121,9 @@ mod app {
         absent_at_boot: u8,
         rcc: Rcc,
         _us_clock: UsClock,
+        failover_tick: FailoverTick,
+        /// Fed by the main loop only.
+        watchdog: Watchdog,
     }
 
     /// Producers of the Fig. 4 buffers: each is taken once, here, and moved into its handler.
@@ -133,6 +141,7 @@ mod app {
     #[init(local = [link_queue: Queue<u8, LINK_QUEUE> = Queue::new()])]
     fn init(cx: init::Context) -> (Shared, Local) {
         let mut dp = cx.device;
+        let reset_flags = take_reset_flags(&dp.RCC);
         let mut rcc = dp.RCC.freeze(clocks::rcc_config());
         let us_clock = UsClock::start(dp.TIM2, &mut rcc);
         Mono::start(cx.core.SYST, clocks::SYSTICK_HZ);
@@ -140,6 +149,33 @@ mod app {
         let gpioa = dp.GPIOA.split(&mut rcc);
         let gpiob = dp.GPIOB.split(&mut rcc);
         let gpioc = dp.GPIOC.split(&mut rcc);
+
+        // Servos first (issue 12, finding 7): from reset until here their pins float (GPIO reset
+        // state, input); from here the timers drive them, in pilot pass-through (the failover's boot
+        // state: no pulse until a pilot pulse is captured). TIM8 CH1-4 (PC6-PC9) + TIM13 CH1 (PA6),
+        // 50 Hz, 1 µs ticks.
+        let (tim8, (s1, s2, s3, s4)) = dp.TIM8.pwm::<1_000_000>(20.millis(), &mut rcc);
+        let (tim13, (s5,)) = dp.TIM13.pwm::<1_000_000>(20.millis(), &mut rcc);
+        let config = Config::default();
+        let servos = Servos::new(
+            tim8,
+            tim13,
+            (
+                s1.with(gpioc.pc6),
+                s2.with(gpioc.pc7),
+                s3.with(gpioc.pc8),
+                s4.with(gpioc.pc9),
+                s5.with(gpioa.pa6),
+            ),
+            // The pass-through before any pilot pulse is captured (none can be before init
+            // returns): the neutral widths, 0 = no pulse.
+            config.servo_neutral_us,
+        );
+        let failover = Failover::new(&config);
+        let servos_at_us = now_us();
+        // The 1 kHz interrupt that keeps the pass-through going until the main loop writes the
+        // servos, and takes them back whenever it stops for longer than the failsafe time.
+        let failover_tick = FailoverTick::start(dp.TIM5, &mut rcc);
 
         // Board link, USART1 PA9/PA10, 230400 8N1. The receive queue is split here; its storage is
         // an `#[init]` local (`&'static mut`), so the two halves are 'static without unsafe.
@@ -209,21 +245,6 @@ mod app {
             PwmCapture::new(producer!(p5)),
         ];
 
-        // Servos: TIM8 CH1-4 (PC6-PC9) + TIM13 CH1 (PA6), 50 Hz, 1 µs ticks.
-        let (tim8, (s1, s2, s3, s4)) = dp.TIM8.pwm::<1_000_000>(20.millis(), &mut rcc);
-        let (tim13, (s5,)) = dp.TIM13.pwm::<1_000_000>(20.millis(), &mut rcc);
-        let servos = Servos::new(
-            tim8,
-            tim13,
-            (
-                s1.with(gpioc.pc6),
-                s2.with(gpioc.pc7),
-                s3.with(gpioc.pc8),
-                s4.with(gpioc.pc9),
-                s5.with(gpioa.pa6),
-            ),
-        );
-
         // Barometer: SPI2 PB13/PB14/PB15, MCLK TIM10 CH1 PB8. Reset + W1..W4 now (blocking, ~1 ms
         // per attempt), conversions from the 20 Hz task.
         let mut baro = Baro::new(
@@ -251,7 +272,7 @@ mod app {
 
         // The core's main loop. The barometer's presence is known now; the UART sensors' once the
         // start-up sequencer (run by the main loop) is done.
-        let mut mcu = Mcu::new(Config::default());
+        let mut mcu = Mcu::new(config);
         let absent_at_boot = match baro_start {
             BaroStart::Calibrated(words) => {
                 mcu.set_baro_calibration(words);
@@ -280,6 +301,17 @@ mod app {
             BaroStart::Absent => defmt::warn!("baro: absent (no plausible W1..W4)"),
         }
 
+        // The cause's name is not formatted here (a string table in flash): the flags are decoded
+        // by `ResetCause::from_rcc_csr` and docs/firmware.md. Watchdog period: `WATCHDOG`, 100 ms.
+        defmt::info!(
+            "reset: RCC_CSR={=u32:#010x} watchdog reset={=bool}; servo timers running at {=u32} us, pass-through until the main loop's first write",
+            reset_flags,
+            ResetCause::from_rcc_csr(reset_flags) == ResetCause::IndependentWatchdog,
+            servos_at_us,
+        );
+        // Last in init: from here only the main loop's runs hold the reset off.
+        let watchdog = Watchdog::start(dp.IWDG, &dp.DBGMCU, WATCHDOG);
+
         tick::spawn().ok();
         baro_tick::spawn().ok();
         #[cfg(feature = "emulator")]
@@ -292,6 +324,7 @@ mod app {
                 mag,
                 link_tx: LinkTx::new(link_tx),
                 servos,
+                failover,
             },
             Local {
                 imu_framer,
@@ -313,6 +346,8 @@ mod app {
                 absent_at_boot,
                 rcc,
                 _us_clock: us_clock,
+                failover_tick,
+                watchdog,
             },
         )
     }
@@ -405,6 +440,31 @@ mod app {
         }
     }
 
+    /// TIM5, 1 kHz: the interrupt-level half of the servo hand-off (`firmware_mcu::failover`). From
+    /// reset until the main loop's first servo write, and whenever the main loop has not written them
+    /// for longer than the failsafe time (40 ms), it writes the pilot's latest widths itself. Above
+    /// the main loop, below the sensor timestamps; an interrupt storm at priority 4 stops it too,
+    /// and then the watchdog resets the MCU.
+    #[task(binds = TIM5, priority = 3, shared = [servos, failover], local = [failover_tick])]
+    fn failover(cx: failover::Context) {
+        cx.local.failover_tick.on_interrupt();
+        (cx.shared.servos, cx.shared.failover).lock(|s, f| {
+            let (before, now) = (f.takeovers(), now_us());
+            if let Some(widths) = f.on_tick(&CHANNELS, now) {
+                s.set_servo_us(widths);
+                // Logged here: a hung main loop prints no health line any more.
+                if f.takeovers() != before {
+                    defmt::warn!(
+                        "failover: main loop silent since {=u32} us, servos to the pilot {=[?]} (takeover {=u32})",
+                        f.main_loop_wrote_at_us(),
+                        widths,
+                        f.takeovers(),
+                    );
+                }
+            }
+        });
+    }
+
     // --- priority 2: board link, gear switches ----------------------------------------------
 
     /// USART1: command bytes in (RXNE) to the queue, frame bytes out (TXE). A byte that completes
@@ -444,8 +504,8 @@ mod app {
     /// `Mcu::service` (validation, offsets, the 116-byte frame) and hands a frame to the link (or
     /// counts it not sent), applies the servo outputs, and logs health once a second. Runs when
     /// pended: IMU message, command frame, 1 kHz tick.
-    #[task(binds = CAN1_TX, priority = 1, shared = [link_tx, servos, imu, gps, mag], local = [
-        mcu, startup, absent_at_boot, link_out, rcc,
+    #[task(binds = CAN1_TX, priority = 1, shared = [link_tx, servos, failover, imu, gps, mag], local = [
+        mcu, startup, absent_at_boot, link_out, rcc, watchdog,
         outbox: [Outbox; 3] = [const { Outbox::new() }; 3],
         seen: [u32; 3] = [0; 3],
         startup_done: bool = false,
@@ -549,7 +609,23 @@ mod app {
             }
         }
         let out = mcu.servo_outputs(&CHANNELS, now_us());
-        cx.shared.servos.lock(|s| s.set_servo_us(out.widths_us));
+        // Test images only (feature `stall-test`): the main loop hangs 2 s after boot, to watch
+        // the failover take the servos in QEMU (docs/firmware.md, *Watchdog and failover*).
+        #[cfg(feature = "stall-test")]
+        if now_us() > 2_000_000 {
+            defmt::warn!("stall-test: main loop hangs now");
+            loop {
+                cortex_m::asm::nop();
+            }
+        }
+        let (takeovers, longest_gap_us) =
+            (&mut cx.shared.servos, &mut cx.shared.failover).lock(|s, f| {
+                s.set_servo_us(out.widths_us);
+                f.main_loop_wrote(now_us());
+                (f.takeovers(), f.longest_gap_us())
+            });
+        // The only place the watchdog is fed: a hung or starved main loop resets the MCU.
+        cx.local.watchdog.feed();
 
         let now = now_us();
         if (now.wrapping_sub(*cx.local.next_log_us) as i32) >= 0 {
@@ -563,7 +639,7 @@ mod app {
                 Mode::Failsafe => "failsafe",
             };
             defmt::info!(
-                "health {=u32}: frames sent={=u32} not_sent={=u32} mode={=str} servos={=[?]} | imu cksum={=u32} missed={=u32} gps cksum={=u32} mag err={=u32} baro range={=u32} cmd rejected={=u32} failsafe entries={=u32} uart err={=u32}",
+                "health {=u32}: frames sent={=u32} not_sent={=u32} mode={=str} servos={=[?]} | imu cksum={=u32} missed={=u32} gps cksum={=u32} mag err={=u32} baro range={=u32} cmd rejected={=u32} failsafe entries={=u32} uart err={=u32} | main loop gap max={=u32} us takeovers={=u32}",
                 *cx.local.log_n,
                 *cx.local.frames_sent,
                 h.frames_not_sent,
@@ -577,6 +653,8 @@ mod app {
                 h.commands_rejected,
                 h.failsafe_entries,
                 CHANNELS.uart_overruns.load(Ordering::Relaxed),
+                longest_gap_us,
+                takeovers,
             );
             let (imu, gps, mag) = (
                 CHANNELS.imu_rx.snapshot(),
