@@ -48,6 +48,9 @@ pub struct Failover {
     servo_neutral_us: [u16; SERVO_CHANNELS],
     owner: ServoOwner,
     main_wrote_us: u32,
+    /// The previous tick's time (0 before the first: only boot ticks, which do not look at it, can
+    /// come before any other).
+    last_tick_us: u32,
     takeovers: u32,
     longest_gap_us: u32,
 }
@@ -63,6 +66,7 @@ impl Failover {
             servo_neutral_us: config.servo_neutral_us,
             owner: ServoOwner::Boot,
             main_wrote_us: 0,
+            last_tick_us: 0,
             takeovers: 0,
             longest_gap_us: 0,
         }
@@ -84,6 +88,15 @@ impl Failover {
         self.longest_gap_us
     }
 
+    /// At the start of a main-loop run: the interrupt level took the servos from it since its last
+    /// write, so what waited meanwhile — command bytes above all — is of unknown age. The board drops
+    /// the queued command bytes then: a command in the queue may answer the last frame sent before
+    /// the stall (the frame sequence did not move), and would be accepted as new; dropping it keeps
+    /// the pilot flying until a command answers a frame sent after the stall.
+    pub fn input_is_stale(&self) -> bool {
+        self.owner == ServoOwner::Stalled
+    }
+
     /// When the main loop last wrote the servos, µs (0 before its first write).
     pub fn main_loop_wrote_at_us(&self) -> u32 {
         self.main_wrote_us
@@ -103,9 +116,16 @@ impl Failover {
     /// The interrupt-level tick at `now_us`: the widths to write into the servo compare registers
     /// when the interrupt level owns the servos (boot, or a main loop silent for longer than the
     /// stall limit), `None` while the main loop does.
+    ///
+    /// A tick that comes more than half the stall limit after the previous one means the whole MCU
+    /// stood still — a debugger halt, an interrupt storm above the failover's priority, an
+    /// emulator's host stall, a semihosting call — not the main loop alone: the main loop gets one
+    /// more tick to write before it is declared stalled.
     pub fn on_tick(&mut self, ch: &Channels, now_us: u32) -> Option<[u16; SERVO_CHANNELS]> {
+        let frozen = now_us.wrapping_sub(self.last_tick_us) > self.stall_limit_us / 2;
+        self.last_tick_us = now_us;
         if self.owner == ServoOwner::MainLoop {
-            if now_us.wrapping_sub(self.main_wrote_us) <= self.stall_limit_us {
+            if frozen || now_us.wrapping_sub(self.main_wrote_us) <= self.stall_limit_us {
                 return None;
             }
             self.owner = ServoOwner::Stalled;

@@ -19,6 +19,8 @@ const COMMAND: [u16; 5] = [1700, 1750, 1800, 1850, 1900];
 const TICK_US: u32 = 1_000;
 const IMU_PERIOD_US: u32 = 13_333;
 const RC_FRAME_US: u32 = 20_000;
+/// The navigation board's answer time.
+const ANSWER_US: u32 = 3_000;
 
 fn publish<const N: usize>(p: &mut Producer<'static, N>, bytes: &[u8], t_us: u32) {
     for (k, b) in bytes.iter().enumerate() {
@@ -42,8 +44,11 @@ struct Board {
     main_loop_stalled_until: u32,
     pilot_on: bool,
     ticks: u16,
-    /// Frames sent, for the board's answers.
-    frames: Vec<SensorFrame>,
+    /// Command bytes on their way to (or waiting in the queue of) the MCU, with their arrival time.
+    link: Vec<(u32, Vec<u8>)>,
+    /// With `false`, the main loop feeds the bytes queued during a stall to the core (the board before
+    /// `Failover::input_is_stale`).
+    drop_after_stall: bool,
     now: u32,
 }
 
@@ -62,7 +67,8 @@ impl Board {
             main_loop_stalled_until: 0,
             pilot_on: true,
             ticks: 0,
-            frames: Vec::new(),
+            link: Vec::new(),
+            drop_after_stall: true,
             now: 0,
         }
     }
@@ -71,9 +77,9 @@ impl Board {
         self.main_loop_stalled_until != u32::MAX && self.now >= self.main_loop_stalled_until
     }
 
-    /// One microsecond-resolution step of the world up to `until`, in 1 ms steps: the pilot's pulses
-    /// (mode switch at 1900 µs: autonomous allowed), an IMU message every 13.3 ms answered by a
-    /// command 3 ms later, the main loop and the failover interrupt every millisecond.
+    /// The world up to `until`, in 1 ms steps: the pilot's pulses (mode switch at 1900 µs: autonomous
+    /// allowed), an IMU message every 13.3 ms, the main loop and the failover interrupt every
+    /// millisecond; with `commands`, the navigation board answers each frame 3 ms after it was sent.
     fn run_until(&mut self, until: u32, commands: bool) {
         while self.now < until {
             self.now += TICK_US;
@@ -92,20 +98,26 @@ impl Board {
                 publish(&mut self.imu, &m.encode(), t);
             }
             if self.main_loop_runs() {
-                if let Some(bytes) = self.mcu.service(self.ch, t) {
-                    self.frames
-                        .push(SensorFrame::decode(&bytes).expect("the MCU's frames decode"));
+                // The board's main loop: the queued command bytes first (dropped after a stall:
+                // their age is unknown), then the core's service, then the servo write.
+                let stale = self.drop_after_stall && self.failover.input_is_stale();
+                let (arrived, later): (Vec<_>, Vec<_>) =
+                    self.link.drain(..).partition(|(at, _)| *at <= t);
+                self.link = later;
+                for (_, bytes) in arrived {
+                    if !stale {
+                        self.mcu.on_link_bytes(&bytes, t);
+                    }
                 }
-                // The navigation board answers the latest frame (the main loop would take it from
-                // its queue at its next run).
-                if commands {
-                    if let Some(f) = self.frames.last() {
+                if let Some(bytes) = self.mcu.service(self.ch, t) {
+                    let f = SensorFrame::decode(&bytes).expect("the MCU's frames decode");
+                    if commands {
                         let cmd = CommandFrame {
                             seq: f.seq,
                             mode: Mode::Autonomous,
                             servo_us: COMMAND,
                         };
-                        self.mcu.on_link_bytes(&cmd.encode(), t);
+                        self.link.push((t + ANSWER_US, cmd.encode().to_vec()));
                     }
                 }
                 let out = self.mcu.servo_outputs(self.ch, t);
@@ -324,4 +336,71 @@ fn the_reset_cause_prefers_the_most_specific_flag() {
         "LSI bits only"
     );
     assert_eq!(IndependentWatchdog.name(), "watchdog (IWDG)");
+}
+
+#[test]
+fn after_a_stall_only_a_command_answering_a_new_frame_flies_again() {
+    for drop in [true, false] {
+        let mut b = Board::new();
+        b.drop_after_stall = drop;
+        b.run_until(300_000, true);
+        assert_eq!(b.servos, COMMAND);
+        // A frame goes out, the main loop hangs 1 ms later; the board's answer to that frame
+        // arrives during the 100 ms stall and waits in the queue.
+        while b.link.is_empty() {
+            b.run_until(b.now + TICK_US, true);
+        }
+        b.main_loop_stalled_until = b.now + 100_000;
+        b.run_until(b.now + 99_000, true);
+        assert_eq!(b.servos, PILOT);
+        assert!(!b.link.is_empty(), "an answer waits for the main loop");
+        b.run_until(b.now + TICK_US, true); // the main loop runs again
+        if drop {
+            assert_eq!(
+                b.servos, PILOT,
+                "the answer queued during the stall is of unknown age: dropped"
+            );
+            let back = b
+                .first_time_servos_are(COMMAND, b.now + 100_000, true)
+                .expect("a fresh command flies again");
+            assert!(back - b.main_loop_stalled_until <= IMU_PERIOD_US + ANSWER_US + TICK_US);
+        } else {
+            // Without the drop, the queued answer still answers the last frame sent (the sequence
+            // did not move during the stall): accepted as new, 100 ms late.
+            assert_eq!(
+                b.servos, COMMAND,
+                "the old board flies a 100 ms old command"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_frozen_mcu_is_not_a_stalled_main_loop() {
+    let ch: &'static Channels = Box::leak(Box::new(Channels::new()));
+    let mut f = Failover::new(&Config::default());
+    let mut t = 0;
+    while t < 100_000 {
+        t += TICK_US;
+        f.main_loop_wrote(t);
+        assert_eq!(f.on_tick(ch, t), None);
+    }
+    // Nothing ran for 45 ms (a debugger halt, a storm at priority 4, a host stall of the emulator):
+    // the first tick after it leaves the main loop one tick to write.
+    t += 45_000;
+    assert_eq!(
+        f.on_tick(ch, t),
+        None,
+        "the interrupt level stood still too"
+    );
+    t += TICK_US;
+    f.main_loop_wrote(t);
+    assert_eq!(f.on_tick(ch, t), None);
+    assert_eq!(f.takeovers(), 0);
+    // The same freeze, and then the main loop does not write: taken over one tick later.
+    t += 45_000;
+    assert_eq!(f.on_tick(ch, t), None);
+    t += TICK_US;
+    assert_eq!(f.on_tick(ch, t), Some([0; 5]));
+    assert_eq!(f.takeovers(), 1);
 }

@@ -515,6 +515,10 @@ mod app {
     ])]
     fn main_loop(mut cx: main_loop::Context) {
         let mcu = cx.local.mcu;
+        // Back from a stall the failover took the servos over: the bytes queued meanwhile are of
+        // unknown age (`Failover::input_is_stale`), dropped; the pilot keeps the servos until a
+        // command answers a frame sent from now on.
+        let stale = cx.shared.failover.lock(|f| f.input_is_stale());
         let mut chunk = [0u8; 32];
         loop {
             let mut n = 0;
@@ -530,7 +534,9 @@ mod app {
             if n == 0 {
                 break;
             }
-            mcu.on_link_bytes(chunk.get(..n).unwrap_or(&[]), now_us());
+            if !stale {
+                mcu.on_link_bytes(chunk.get(..n).unwrap_or(&[]), now_us());
+            }
         }
 
         if !*cx.local.startup_done {
