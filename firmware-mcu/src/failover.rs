@@ -43,30 +43,34 @@ pub enum ServoOwner {
 #[derive(Debug, Clone)]
 pub struct Failover {
     stall_limit_us: u32,
+    /// Ticks that must have watched a silence before it is a stall: a quarter of the stall limit's
+    /// (10 at 1 ms).
+    watch_ticks: u32,
     servo_min_us: [u16; SERVO_CHANNELS],
     servo_max_us: [u16; SERVO_CHANNELS],
     servo_neutral_us: [u16; SERVO_CHANNELS],
     owner: ServoOwner,
     main_wrote_us: u32,
-    /// The previous tick's time (0 before the first: only boot ticks, which do not look at it, can
-    /// come before any other).
-    last_tick_us: u32,
+    /// Ticks since the main loop's last write.
+    silent_ticks: u32,
     takeovers: u32,
     longest_gap_us: u32,
 }
 
 impl Failover {
-    /// The hand-off for the main loop's configuration: the stall limit is its command timeout (the
-    /// failsafe time), the pass-through uses its servo limits and neutral widths.
-    pub const fn new(config: &Config) -> Self {
+    /// The hand-off for the main loop's configuration, ticked every `tick_us`: the stall limit is
+    /// its command timeout (the failsafe time), the pass-through uses its servo limits and neutral
+    /// widths.
+    pub const fn new(config: &Config, tick_us: u32) -> Self {
         Self {
             stall_limit_us: config.command_timeout_us,
+            watch_ticks: config.command_timeout_us / if tick_us == 0 { 1 } else { tick_us } / 4,
             servo_min_us: config.servo_min_us,
             servo_max_us: config.servo_max_us,
             servo_neutral_us: config.servo_neutral_us,
             owner: ServoOwner::Boot,
             main_wrote_us: 0,
-            last_tick_us: 0,
+            silent_ticks: 0,
             takeovers: 0,
             longest_gap_us: 0,
         }
@@ -110,6 +114,7 @@ impl Failover {
             self.longest_gap_us = self.longest_gap_us.max(gap);
         }
         self.main_wrote_us = now_us;
+        self.silent_ticks = 0;
         self.owner = ServoOwner::MainLoop;
     }
 
@@ -117,15 +122,21 @@ impl Failover {
     /// when the interrupt level owns the servos (boot, or a main loop silent for longer than the
     /// stall limit), `None` while the main loop does.
     ///
-    /// A tick that comes more than half the stall limit after the previous one means the whole MCU
-    /// stood still — a debugger halt, an interrupt storm above the failover's priority, an
-    /// emulator's host stall, a semihosting call — not the main loop alone: the main loop gets one
-    /// more tick to write before it is declared stalled.
+    /// Stalled means both: more than the stall limit since the main loop's last write, **and** more
+    /// ticks in that silence than a quarter of the limit holds (10 at 1 ms). The ticks are the
+    /// evidence that the MCU ran meanwhile: when the whole MCU stood still — a debugger halt, an
+    /// interrupt storm above the failover's priority, an emulator's host stall or semihosting call
+    /// — the clock moved but no tick ran, and that time says nothing about the main loop, which gets
+    /// those ticks to write first. On time (40 ticks in 40 ms) the time binds: the hand-off comes
+    /// 40-41 ms after the last write; a quarter, not all 40, so that a tick source slower than
+    /// nominal (QEMU 7.2's TIM5 model delivers 350-470 of its 1000 updates a second) still hands over
+    /// near the 40 ms.
     pub fn on_tick(&mut self, ch: &Channels, now_us: u32) -> Option<[u16; SERVO_CHANNELS]> {
-        let frozen = now_us.wrapping_sub(self.last_tick_us) > self.stall_limit_us / 2;
-        self.last_tick_us = now_us;
         if self.owner == ServoOwner::MainLoop {
-            if frozen || now_us.wrapping_sub(self.main_wrote_us) <= self.stall_limit_us {
+            self.silent_ticks = self.silent_ticks.saturating_add(1);
+            if self.silent_ticks <= self.watch_ticks
+                || now_us.wrapping_sub(self.main_wrote_us) <= self.stall_limit_us
+            {
                 return None;
             }
             self.owner = ServoOwner::Stalled;
@@ -138,16 +149,13 @@ impl Failover {
     /// where a channel never had one, clamped like the main loop's pass-through (0 stays "no pulse").
     pub fn pass_through(&self, ch: &Channels) -> [u16; SERVO_CHANNELS] {
         let mut widths = self.servo_neutral_us;
-        for (k, (w, buffer)) in widths.iter_mut().zip(ch.pwm.iter()).enumerate() {
+        let limits = self.servo_min_us.iter().zip(self.servo_max_us.iter());
+        for ((w, buffer), (&lo, &hi)) in widths.iter_mut().zip(ch.pwm.iter()).zip(limits) {
             if let Ok(m) = buffer.latest() {
                 if let [lo, hi] = *m.bytes() {
                     *w = u16::from_le_bytes([lo, hi]);
                 }
             }
-            let (lo, hi) = (
-                self.servo_min_us.get(k).copied().unwrap_or(0),
-                self.servo_max_us.get(k).copied().unwrap_or(u16::MAX),
-            );
             if *w != 0 {
                 *w = (*w).clamp(lo, hi.max(lo));
             }

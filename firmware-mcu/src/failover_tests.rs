@@ -61,7 +61,7 @@ impl Board {
             imu: ch.imu.producer().expect("imu"),
             pwm: ch.pwm.iter().map(|b| b.producer().expect("pwm")).collect(),
             mcu: Mcu::new(config),
-            failover: Failover::new(&config),
+            failover: Failover::new(&config, TICK_US),
             failover_wired: true,
             servos: [0; 5],
             main_loop_stalled_until: 0,
@@ -267,7 +267,7 @@ fn pass_through_is_clamped_and_neutral_where_a_channel_never_had_a_pulse() {
         servo_neutral_us: [0, 0, 0, 1500, 1000],
         ..Config::default()
     };
-    let mut f = Failover::new(&config);
+    let mut f = Failover::new(&config, TICK_US);
     let mut p: Vec<Producer<'static, 2>> =
         ch.pwm.iter().map(|b| b.producer().expect("pwm")).collect();
     publish(&mut p[0], &900u16.to_le_bytes(), 5);
@@ -279,10 +279,13 @@ fn pass_through_is_clamped_and_neutral_where_a_channel_never_had_a_pulse() {
 #[test]
 fn the_stall_limit_holds_across_the_clock_wrap() {
     let ch: &'static Channels = Box::leak(Box::new(Channels::new()));
-    let mut f = Failover::new(&Config::default());
+    let mut f = Failover::new(&Config::default(), TICK_US);
     let t0 = u32::MAX - 10_000;
+    assert_eq!(f.on_tick(ch, t0), Some([0; 5]), "boot: pass-through");
     f.main_loop_wrote(t0);
-    assert_eq!(f.on_tick(ch, t0.wrapping_add(40_000)), None);
+    for k in 1..=40 {
+        assert_eq!(f.on_tick(ch, t0.wrapping_add(k * TICK_US)), None);
+    }
     assert_eq!(f.on_tick(ch, t0.wrapping_add(40_001)), Some([0; 5]));
     assert_eq!(f.takeovers(), 1);
     f.main_loop_wrote(t0.wrapping_add(45_000));
@@ -378,15 +381,15 @@ fn after_a_stall_only_a_command_answering_a_new_frame_flies_again() {
 #[test]
 fn a_frozen_mcu_is_not_a_stalled_main_loop() {
     let ch: &'static Channels = Box::leak(Box::new(Channels::new()));
-    let mut f = Failover::new(&Config::default());
+    let mut f = Failover::new(&Config::default(), TICK_US);
     let mut t = 0;
     while t < 100_000 {
         t += TICK_US;
         f.main_loop_wrote(t);
         assert_eq!(f.on_tick(ch, t), None);
     }
-    // Nothing ran for 45 ms (a debugger halt, a storm at priority 4, a host stall of the emulator):
-    // the first tick after it leaves the main loop one tick to write.
+    // Nothing ran for 45 ms (a debugger halt, a storm at priority 4, a host stall or a semihosting
+    // call of the emulator): the interrupt level did not watch the main loop, so it is not stalled.
     t += 45_000;
     assert_eq!(
         f.on_tick(ch, t),
@@ -396,11 +399,37 @@ fn a_frozen_mcu_is_not_a_stalled_main_loop() {
     t += TICK_US;
     f.main_loop_wrote(t);
     assert_eq!(f.on_tick(ch, t), None);
-    assert_eq!(f.takeovers(), 0);
-    // The same freeze, and then the main loop does not write: taken over one tick later.
+    // A 20 ms freeze inside a silence of the main loop: the silence was watched by enough ticks
+    // (12 so far, one at the write itself), so the hand-off comes after 40 ms as usual.
+    for _ in 0..10 {
+        t += TICK_US;
+        assert_eq!(f.on_tick(ch, t), None);
+    }
+    t += 20_000;
+    assert_eq!(f.on_tick(ch, t), None);
+    for _ in 0..10 {
+        t += TICK_US;
+        assert_eq!(f.on_tick(ch, t), None, "40 ms not yet over");
+    }
+    t += TICK_US;
+    assert_eq!(f.on_tick(ch, t), Some([0; 5]), "41 ms");
+    assert_eq!(f.takeovers(), 1);
+    // A freeze longer than the limit right after a write: the time is over, but only two ticks
+    // watched; the main loop gets 9 more to write.
+    t += TICK_US;
+    f.main_loop_wrote(t);
+    assert_eq!(f.on_tick(ch, t), None);
     t += 45_000;
     assert_eq!(f.on_tick(ch, t), None);
+    for _ in 0..8 {
+        t += TICK_US;
+        assert_eq!(
+            f.on_tick(ch, t),
+            None,
+            "fewer than 11 ticks watched the silence"
+        );
+    }
     t += TICK_US;
-    assert_eq!(f.on_tick(ch, t), Some([0; 5]));
-    assert_eq!(f.takeovers(), 1);
+    assert_eq!(f.on_tick(ch, t), Some([0; 5]), "the 11th tick");
+    assert_eq!(f.takeovers(), 2);
 }

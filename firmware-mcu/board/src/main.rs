@@ -171,7 +171,7 @@ mod app {
             // returns): the neutral widths, 0 = no pulse.
             config.servo_neutral_us,
         );
-        let failover = Failover::new(&config);
+        let failover = Failover::new(&config, FAILOVER_TICK_US);
         let servos_at_us = now_us();
         // The 1 kHz interrupt that keeps the pass-through going until the main loop writes the
         // servos, and takes them back whenever it stops for longer than the failsafe time.
@@ -616,7 +616,7 @@ mod app {
         }
         let out = mcu.servo_outputs(&CHANNELS, now_us());
         // Test images only (feature `stall-test`): the main loop hangs 2 s after boot, to watch
-        // the failover take the servos in QEMU (docs/firmware.md, *Watchdog and failover*).
+        // the failover take the servos in QEMU (docs/firmware.md, *Reset, boot and a stalled main loop*).
         #[cfg(feature = "stall-test")]
         if now_us() > 2_000_000 {
             defmt::warn!("stall-test: main loop hangs now");
