@@ -84,6 +84,9 @@ fuzz_seconds=${FUZZ_SECONDS:-10}
     done
 )
 
+step "servo failover under QEMU (issue 12, finding 7): the main loop hangs, the pilot gets the servos"
+bash firmware-mcu/board/stall-check.sh 2>&1 | grep -E '^(stall-check|warning|error)'
+
 step "emulated end-to-end (QEMU 7.2 netduinoplus2): the emulator image, sensor captures, nav-daemon on a pty"
 # Builds the emulator image, nav-daemon and heli-sim (--locked) if needed; ~45 s of emulated flight.
 python3 tests/qemu/run.py

@@ -12,7 +12,8 @@
 //!   `Config::command_timeout_us`, 40 ms: the same time after which lost commands hand the servos to
 //!   the pilot), the interrupt itself writes the pilot's latest captured widths, clamped and with the
 //!   same neutral as the main loop's pass-through. The main loop takes the servos back with its next
-//!   write (its own mode decision then applies: pass-through, or a command accepted within 40 ms).
+//!   write (its own mode decision then applies: pass-through, or a command accepted within 40 ms;
+//!   the command bytes queued during the stall are dropped, [`Failover::input_is_stale`]).
 //! * **Independent watchdog** ([`WATCHDOG`]): the IWDG runs from the 32 kHz LSI, independent of every
 //!   clock and interrupt, and only the main loop reloads it. A main loop hung for longer than its
 //!   period — or starved by an interrupt storm, which would starve the failover interrupt as well if
