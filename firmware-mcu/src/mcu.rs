@@ -91,8 +91,9 @@ pub struct Config {
     pub imu_timeout_us: u32,
     /// With no valid command for this long, the servos follow the pilot (3 frame periods).
     pub command_timeout_us: u32,
-    /// A command answering a frame older than this many frames is rejected as stale.
-    pub command_max_age_frames: u8,
+    /// A command answering a frame whose IMU message began more than this long ago (on the MCU's
+    /// clock, from the frame's `imu_mcu_time_us`) is rejected as stale, however `seq` wrapped.
+    pub command_max_age_us: u32,
     /// Sample age beyond which the magnetometer is stale.
     pub mag_timeout_us: u32,
     /// Sample age beyond which the barometer is stale.
@@ -123,7 +124,7 @@ impl Default for Config {
             tick_period: TickPeriod::DEFAULT,
             imu_timeout_us: 40_000,
             command_timeout_us: 40_000,
-            command_max_age_frames: 3,
+            command_max_age_us: 40_000,
             mag_timeout_us: 50_000,
             baro_timeout_us: 250_000,
             gps_timeout_us: 1_000_000,
@@ -151,7 +152,8 @@ pub struct Health {
     pub mag_frame_errors: u32,
     /// MS5534 read-outs outside range.
     pub baro_range_errors: u32,
-    /// Command frames rejected (CRC, version, mode, stale).
+    /// Command frames rejected (CRC, version, mode, stale: answering no frame of the last
+    /// [`Config::command_max_age_us`]).
     pub commands_rejected: u32,
     /// Times the MCU entered failsafe.
     pub failsafe_entries: u32,
@@ -165,6 +167,44 @@ struct Sample<T> {
     value: T,
     t_us: u32,
     generation: u32,
+}
+
+/// How many sent frames [`Mcu`] remembers for the commands' freshness check: 40 ms hold 4 frames at
+/// 75 Hz, but a burst after a stall of the IMU's delivery can put a dozen frames into 45 ms (seen
+/// under QEMU); 16 keep every frame of the last 40 ms in any case a 38400-baud IMU line allows
+/// (a 31-byte message takes 8.1 ms: at most 5 in 40 ms) with room for such bursts. A command
+/// answering a frame that dropped out is refused (128 bytes of RAM).
+pub const SENT_FRAMES_KEPT: usize = 16;
+
+/// The `(seq, imu_mcu_time_us)` of the frames sent last, newest last: what a command must echo.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct SentFrames {
+    frames: [Option<(u8, u32)>; SENT_FRAMES_KEPT],
+    next: usize,
+}
+
+impl SentFrames {
+    const fn new() -> Self {
+        Self {
+            frames: [None; SENT_FRAMES_KEPT],
+            next: 0,
+        }
+    }
+
+    fn note(&mut self, seq: u8, t_us: u32) {
+        if let Some(slot) = self.frames.get_mut(self.next) {
+            *slot = Some((seq, t_us));
+        }
+        self.next = (self.next + 1) % SENT_FRAMES_KEPT;
+    }
+
+    /// Whether `cmd` answers a frame sent (by this record) whose IMU time is at most `max_age_us`
+    /// before `now_us`. The age is taken from the record, not from the command.
+    fn fresh(&self, cmd: &CommandFrame, now_us: u32, max_age_us: u32) -> bool {
+        self.frames.iter().flatten().any(|&(seq, t_us)| {
+            seq == cmd.seq && t_us == cmd.frame_time_us && now_us.wrapping_sub(t_us) <= max_age_us
+        })
+    }
 }
 
 /// Servo outputs decided by [`Mcu::servo_outputs`].
@@ -212,6 +252,7 @@ pub struct Mcu {
     pilot_last_valid_us: [Option<u16>; SERVO_CHANNELS],
     // Command link
     commands: StreamDecoder<CommandFrame>,
+    sent: SentFrames,
     last_command: Option<(CommandFrame, u32)>,
 }
 
@@ -249,6 +290,7 @@ impl Mcu {
             pwm: [None; PWM_CHANNELS],
             pilot_last_valid_us: [None; SERVO_CHANNELS],
             commands: StreamDecoder::new(),
+            sent: SentFrames::new(),
             last_command: None,
         }
     }
@@ -287,6 +329,11 @@ impl Mcu {
     /// UBX acknowledgements seen (start-up diagnostics).
     pub fn gps_acks(&self) -> u32 {
         self.gps_acks
+    }
+
+    /// The command in force, if any, and when it was validated (MCU µs clock).
+    pub fn last_command(&self) -> Option<(CommandFrame, u32)> {
+        self.last_command
     }
 
     /// The board could not start sending a frame because the previous one was still going out.
@@ -463,6 +510,7 @@ impl Mcu {
             pwm_us,
             mux: MuxSlot::new(mux_id, self.mux_value(mux_id, ch)),
         };
+        self.sent.note(self.seq, t_imu_us);
         self.seq = self.seq.wrapping_add(1);
         frame.encode()
     }
@@ -604,15 +652,16 @@ impl Mcu {
     }
 
     /// Feeds bytes received from the board. Valid, current commands are kept; everything else is
-    /// counted and dropped.
+    /// counted and dropped. Current: the command echoes the `seq` and `imu_mcu_time_us` of one of
+    /// the last [`SENT_FRAMES_KEPT`] frames sent, and that frame's IMU time is at most
+    /// [`Config::command_max_age_us`] before `now_us` (docs/protocol.md, "Freshness").
     pub fn on_link_bytes(&mut self, bytes: &[u8], now_us: u32) {
-        let max_age = self.config.command_max_age_frames;
-        let last_sent = self.seq.wrapping_sub(1);
+        let max_age_us = self.config.command_max_age_us;
         let mut rejected = 0u32;
         let mut accepted = None;
         for event in self.commands.feed(bytes) {
             match event {
-                Ok(cmd) if last_sent.wrapping_sub(cmd.seq) < max_age => accepted = Some(cmd),
+                Ok(cmd) if self.sent.fresh(&cmd, now_us, max_age_us) => accepted = Some(cmd),
                 Ok(_) | Err(_) => rejected += 1,
             }
         }

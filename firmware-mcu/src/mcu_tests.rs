@@ -102,10 +102,12 @@ impl Rig {
         publish(&mut self.pwm[channel], &width.to_le_bytes(), t_us);
     }
 
-    fn command(&mut self, seq: u8, mode: Mode, servo_us: [u16; 5], now_us: u32) {
+    /// The board's answer to frame `f`, validated at `now_us`.
+    fn command(&mut self, f: &SensorFrame, mode: Mode, servo_us: [u16; 5], now_us: u32) {
         self.mcu.on_link_bytes(
             &CommandFrame {
-                seq,
+                seq: f.seq,
+                frame_time_us: f.imu_mcu_time_us,
                 mode,
                 servo_us,
             }
@@ -294,12 +296,7 @@ fn commands_fly_the_servos_until_they_stop_for_40_ms() {
         [1400, 1410, 1420, 1430, 1440],
         "pass-through"
     );
-    rig.command(
-        f.seq,
-        Mode::Autonomous,
-        [1500, 1600, 2500, 900, 1700],
-        10_000,
-    );
+    rig.command(&f, Mode::Autonomous, [1500, 1600, 2500, 900, 1700], 10_000);
     let out = rig.mcu.servo_outputs(rig.ch, 10_000);
     assert_eq!(out.mode, Mode::Autonomous);
     assert_eq!(
@@ -328,7 +325,7 @@ fn the_pilot_switch_overrides_the_board() {
     rig.pwm(5, 1100, 0); // manual
     rig.pwm(0, 1234, 0);
     let f = rig.imu(0).expect("frame");
-    rig.command(f.seq, Mode::Autonomous, [1500; 5], 1_000);
+    rig.command(&f, Mode::Autonomous, [1500; 5], 1_000);
     let out = rig.mcu.servo_outputs(rig.ch, 2_000);
     assert_eq!(out.mode, Mode::Manual);
     assert_eq!(out.widths_us[0], 1234);
@@ -343,30 +340,31 @@ fn the_pilot_switch_overrides_the_board() {
 fn the_board_can_ask_for_failsafe() {
     let mut rig = Rig::new();
     let f = rig.imu(0).expect("frame");
-    rig.command(f.seq, Mode::Failsafe, [1500; 5], 1_000);
+    rig.command(&f, Mode::Failsafe, [1500; 5], 1_000);
     assert_eq!(rig.mcu.servo_outputs(rig.ch, 2_000).mode, Mode::Failsafe);
 }
 
 #[test]
 fn stale_and_corrupt_commands_are_rejected_and_counted() {
     let mut rig = Rig::new();
-    let mut last = 0;
-    for k in 0..10u32 {
-        last = rig.imu(k * 13_333).expect("frame").seq;
-    }
-    rig.command(last.wrapping_sub(5), Mode::Autonomous, [1500; 5], 200_000);
+    let frames: Vec<SensorFrame> = (0..10u32)
+        .map(|k| rig.imu(k * 13_333).expect("frame"))
+        .collect();
+    let last = frames[9];
+    rig.command(&frames[4], Mode::Autonomous, [1500; 5], 128_100);
     assert_eq!(
         rig.mcu.health().commands_rejected,
         1,
-        "answers a frame 5 periods old"
+        "answers a frame 5 periods (66.7 ms) old"
     );
     let mut bad = CommandFrame {
-        seq: last,
+        seq: last.seq,
+        frame_time_us: last.imu_mcu_time_us,
         mode: Mode::Autonomous,
         servo_us: [1500; 5],
     }
     .encode();
-    bad[6] ^= 0x40;
+    bad[10] ^= 0x40;
     rig.mcu.on_link_bytes(&bad, 200_000);
     assert_eq!(rig.mcu.health().commands_rejected, 2);
     assert_eq!(
@@ -376,11 +374,102 @@ fn stale_and_corrupt_commands_are_rejected_and_counted() {
     );
 }
 
+/// Issue 12, finding 1: a board stalled for 3.4 s answers frames 256, 257, 258 frames old whose 8-bit
+/// `seq` is that of the last 3 frames sent; the old `seq`-age check (`(last − seq) mod 256 < 3`)
+/// took them for current. The echoed IMU time and the MCU's record of what it sent refuse them, and
+/// count them, however `seq` wrapped.
+#[test]
+fn a_command_answering_a_frame_256_or_more_frames_old_is_refused_however_seq_wrapped() {
+    let mut rig = Rig::new();
+    rig.pwm(5, 1900, 0); // mode switch: autonomous allowed
+    let frames: Vec<SensorFrame> = (0..600u32)
+        .map(|k| rig.imu(k * 13_333).expect("a frame per IMU message"))
+        .collect();
+    let last = *frames.last().expect("frames");
+    let now = last.imu_mcu_time_us + 9_000; // just after the newest frame went out
+    for age in [256usize, 257, 258, 259, 300, 512, 513, 514] {
+        let old = frames[frames.len() - 1 - age];
+        if age <= 258 || (512..=514).contains(&age) {
+            assert!(
+                last.seq.wrapping_sub(old.seq) < 3,
+                "{age}: the old check would have applied it"
+            );
+        }
+        let rejected = rig.mcu.health().commands_rejected;
+        rig.command(&old, Mode::Autonomous, [1600; 5], now);
+        assert_eq!(
+            rig.mcu.health().commands_rejected,
+            rejected + 1,
+            "a command answering a frame {age} frames ({} ms) old is counted",
+            age as u32 * 13_333 / 1000
+        );
+        assert_eq!(rig.mcu.last_command(), None, "{age}: and not applied");
+    }
+    // Nor is the old frame's seq with the new frame's time, or the other way round: the pair names it.
+    let wrapped = frames[frames.len() - 1 - 256];
+    assert_eq!(wrapped.seq, last.seq);
+    for (seq, frame_time_us) in [
+        (frames[frames.len() - 2].seq, last.imu_mcu_time_us),
+        (last.seq, wrapped.imu_mcu_time_us),
+        (last.seq, last.imu_mcu_time_us + 1),
+    ] {
+        rig.mcu.on_link_bytes(
+            &CommandFrame {
+                seq,
+                frame_time_us,
+                mode: Mode::Autonomous,
+                servo_us: [1600; 5],
+            }
+            .encode(),
+            now,
+        );
+        assert_eq!(rig.mcu.last_command(), None, "{seq} {frame_time_us}");
+    }
+    assert_eq!(rig.mcu.health().commands_rejected, 11);
+    assert_eq!(rig.mcu.servo_outputs(rig.ch, now).mode, Mode::Failsafe);
+    // The answer to the newest frame is applied.
+    rig.command(&last, Mode::Autonomous, [1600; 5], now);
+    assert_eq!(
+        rig.mcu.last_command().map(|(c, t)| (c.seq, t)),
+        Some((last.seq, now))
+    );
+    assert_eq!(rig.mcu.servo_outputs(rig.ch, now).mode, Mode::Autonomous);
+    assert_eq!(rig.mcu.health().commands_rejected, 11);
+}
+
+/// The age is time on the MCU's clock from the answered frame's IMU message: 40 ms is applied,
+/// 40 ms + 1 µs is not, whatever the number of frames in between (also across the clock's wrap).
+#[test]
+fn a_command_is_applied_up_to_40_ms_after_its_frame_and_not_after() {
+    for start in [0u32, u32::MAX - 20_000] {
+        for (age_us, applied) in [(9_000u32, true), (40_000, true), (40_001, false)] {
+            let mut rig = Rig::new();
+            let f = rig.imu(start).expect("frame");
+            let now = start.wrapping_add(age_us);
+            rig.command(&f, Mode::Autonomous, [1500; 5], now);
+            assert_eq!(
+                rig.mcu.last_command().is_some(),
+                applied,
+                "start {start}, {age_us} µs"
+            );
+            assert_eq!(rig.mcu.health().commands_rejected, u32::from(!applied));
+        }
+    }
+    // Three frames back (the old check refused it) is applied when it is within 40 ms: frames that
+    // came in a burst after an IMU gap.
+    let mut rig = Rig::new();
+    let burst: Vec<SensorFrame> = (0..4u32)
+        .map(|k| rig.imu(100_000 + k * 8_200).expect("frame"))
+        .collect();
+    rig.command(&burst[0], Mode::Autonomous, [1500; 5], 135_000);
+    assert!(rig.mcu.last_command().is_some());
+}
+
 #[test]
 fn a_flood_of_garbage_on_the_link_changes_nothing_but_counters() {
     let mut rig = Rig::new();
     let f = rig.imu(0).expect("frame");
-    rig.command(f.seq, Mode::Autonomous, [1600; 5], 1_000);
+    rig.command(&f, Mode::Autonomous, [1600; 5], 1_000);
     let junk: Vec<u8> = (0..20_000u32)
         .map(|k| (k.wrapping_mul(2_654_435_761) >> 24) as u8)
         .collect();

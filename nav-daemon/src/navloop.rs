@@ -172,6 +172,7 @@ impl NavLoop {
         };
         let command = CommandFrame {
             seq: frame.seq,
+            frame_time_us: frame.imu_mcu_time_us,
             mode,
             servo_us,
         };

@@ -15,7 +15,8 @@ pub enum FrameError {
         /// What the first two bytes were.
         found: [u8; 2],
     },
-    /// The version byte is not [`crate::PROTOCOL_VERSION`].
+    /// The version byte is not the frame's ([`crate::SENSOR_FRAME_VERSION`],
+    /// [`crate::COMMAND_FRAME_VERSION`]).
     Version {
         /// The version byte received.
         found: u8,

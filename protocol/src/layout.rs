@@ -205,16 +205,18 @@ pub const SENSOR_FRAME_FIELDS: &[Field] = &[
 
 /// Command frame: sync marker `C3 3C`.
 pub const C_SYNC: usize = 0;
-/// Command frame: protocol version.
+/// Command frame: layout version ([`crate::COMMAND_FRAME_VERSION`]).
 pub const C_VERSION: usize = 2;
 /// Command frame: sequence counter of the sensor frame this command answers.
 pub const C_SEQ: usize = 3;
+/// Command frame: `imu_mcu_time_us` of the sensor frame this command answers (u32).
+pub const C_FRAME_TIME: usize = 4;
 /// Command frame: requested [`crate::Mode`].
-pub const C_MODE: usize = 4;
+pub const C_MODE: usize = 8;
 /// Command frame: 5 servo pulse widths, µs, in [`crate::ServoChannel`] order.
-pub const C_SERVO: usize = 5;
-/// Command frame: CRC-16 over bytes 0..15.
-pub const C_CRC: usize = 15;
+pub const C_SERVO: usize = 9;
+/// Command frame: CRC-16 over bytes 0..19.
+pub const C_CRC: usize = 19;
 
 /// The command frame, field by field, in wire order.
 pub const COMMAND_FRAME_FIELDS: &[Field] = &[
@@ -232,6 +234,11 @@ pub const COMMAND_FRAME_FIELDS: &[Field] = &[
         name: "seq",
         offset: C_SEQ,
         size: 1,
+    },
+    Field {
+        name: "frame_time_us",
+        offset: C_FRAME_TIME,
+        size: 4,
     },
     Field {
         name: "mode",
@@ -274,7 +281,8 @@ mod tests {
     }
 
     #[test]
-    fn command_frame_fields_tile_the_frame() {
+    fn command_frame_fields_tile_exactly_21_bytes() {
         contiguous(COMMAND_FRAME_FIELDS, crate::COMMAND_FRAME_LEN);
+        assert_eq!(crate::COMMAND_FRAME_LEN, 21);
     }
 }

@@ -7,7 +7,9 @@
 //!   (75 Hz). The IMU drives everything (paper §2.2): the frame carries the verbatim 3DM-GX1 reply, whose
 //!   TimerTicks are the reference clock, plus the latest sample of every other sensor with its reception
 //!   time as a signed offset from the IMU message (paper §3.1).
-//! * board → MCU, one [`CommandFrame`] per sensor frame it answers, with the servo pulse widths.
+//! * board → MCU, at most one [`CommandFrame`] per sensor frame it answers, with the servo pulse
+//!   widths and the answered frame's `seq` and `imu_mcu_time_us`, by which the MCU refuses a command
+//!   answering a frame older than its configured age (40 ms) however long the board was stalled.
 //!
 //! Both are encoded into fixed arrays and decoded by a [`StreamDecoder`] that accepts byte chunks split
 //! anywhere, resynchronises after garbage without losing the next intact frame, and counts what it
@@ -45,8 +47,12 @@ pub use sensor_frame::{
 };
 pub use stream::{DecoderStats, Feed, LinkFrame, StreamDecoder, MAX_FRAME_LEN};
 
-/// Version of both frame layouts; the third byte of every frame. A receiver rejects other versions.
-pub const PROTOCOL_VERSION: u8 = 1;
+/// Version of the sensor frame's layout: its third byte. A receiver rejects other versions.
+pub const SENSOR_FRAME_VERSION: u8 = 1;
+/// Version of the command frame's layout: its third byte. 2 since the frame echoes the answered
+/// frame's `imu_mcu_time_us` (21 bytes; version 1 was 17 bytes without it), so an MCU and a board of
+/// different layouts reject each other's commands as version errors instead of misreading them.
+pub const COMMAND_FRAME_VERSION: u8 = 2;
 
 /// Who commands the servos. Carried by both frames (2 bits in the sensor frame's status byte).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

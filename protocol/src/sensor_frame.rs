@@ -7,7 +7,7 @@ use nom::{IResult, Parser};
 
 use crate::layout::*;
 use crate::wire::{check_envelope, Writer};
-use crate::{FrameError, Mode, MuxSlot, PROTOCOL_VERSION};
+use crate::{FrameError, Mode, MuxSlot, SENSOR_FRAME_VERSION};
 
 /// Length of the sensor frame in bytes.
 pub const SENSOR_FRAME_LEN: usize = 116;
@@ -136,7 +136,7 @@ pub enum PwmChannel {
 pub const PWM_CHANNELS: usize = 6;
 
 /// One decoded sensor frame. `encode` and `decode` are exact inverses for every value of every field
-/// (the protocol version is implied: it is always [`PROTOCOL_VERSION`]).
+/// (the protocol version is implied: it is always [`SENSOR_FRAME_VERSION`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct SensorFrame {
     /// Frame sequence counter, +1 per frame sent, wrapping at 256. A gap means frames were lost.
@@ -196,7 +196,7 @@ impl SensorFrame {
     pub fn encode_into(&self, out: &mut [u8; SENSOR_FRAME_LEN]) {
         let mut w = Writer::new(out);
         w.bytes(S_SYNC, &SENSOR_SYNC);
-        w.u8(S_VERSION, PROTOCOL_VERSION);
+        w.u8(S_VERSION, SENSOR_FRAME_VERSION);
         w.u8(S_SEQ, self.seq);
         w.u8(S_STATUS, (self.status.0 & Status::MASK) | self.mode as u8);
         w.u8(S_FRESH, self.fresh.0);
@@ -228,7 +228,7 @@ impl SensorFrame {
     /// Decodes one frame from exactly [`SENSOR_FRAME_LEN`] bytes: checks length, sync, version, CRC
     /// and the mode field, in that order, and returns the first failure.
     pub fn decode(frame: &[u8]) -> Result<Self, FrameError> {
-        check_envelope(frame, SENSOR_FRAME_LEN, SENSOR_SYNC)?;
+        check_envelope(frame, SENSOR_FRAME_LEN, SENSOR_SYNC, SENSOR_FRAME_VERSION)?;
         let (_, (status, parsed)) = fields(frame).map_err(|_| FrameError::Length {
             expected: SENSOR_FRAME_LEN,
             found: frame.len(),

@@ -1,7 +1,7 @@
 //! Streaming decoder: frames out of a byte stream split anywhere, with garbage in it.
 //!
 //! The decoder keeps at most one candidate frame. A candidate starts at a sync marker; its third byte
-//! must be the protocol version; once it has the frame's full length the CRC decides. When a candidate
+//! must be the frame's version; once it has the frame's full length the CRC decides. When a candidate
 //! fails, the decoder does **not** throw the buffered bytes away: it rescans them after the failed
 //! start for the next possible sync marker, because the frame that follows a truncated one begins
 //! inside the rejected candidate. That is what makes "garbage, then an intact frame" always yield the
@@ -12,10 +12,8 @@
 
 use core::marker::PhantomData;
 
-use crate::{
-    CommandFrame, FrameError, SensorFrame, COMMAND_FRAME_LEN, COMMAND_SYNC, PROTOCOL_VERSION,
-};
-use crate::{SENSOR_FRAME_LEN, SENSOR_SYNC};
+use crate::{CommandFrame, FrameError, SensorFrame, COMMAND_FRAME_LEN, COMMAND_SYNC};
+use crate::{COMMAND_FRAME_VERSION, SENSOR_FRAME_LEN, SENSOR_FRAME_VERSION, SENSOR_SYNC};
 
 /// The longest frame on the link: the decoder's buffer size.
 pub const MAX_FRAME_LEN: usize = SENSOR_FRAME_LEN;
@@ -26,6 +24,8 @@ pub trait LinkFrame: Sized {
     const LEN: usize;
     /// The first two bytes.
     const SYNC: [u8; 2];
+    /// The third byte: the layout's version.
+    const VERSION: u8;
     /// Decodes exactly `LEN` bytes.
     fn decode(frame: &[u8]) -> Result<Self, FrameError>;
 }
@@ -33,6 +33,7 @@ pub trait LinkFrame: Sized {
 impl LinkFrame for SensorFrame {
     const LEN: usize = SENSOR_FRAME_LEN;
     const SYNC: [u8; 2] = SENSOR_SYNC;
+    const VERSION: u8 = SENSOR_FRAME_VERSION;
     fn decode(frame: &[u8]) -> Result<Self, FrameError> {
         SensorFrame::decode(frame)
     }
@@ -41,6 +42,7 @@ impl LinkFrame for SensorFrame {
 impl LinkFrame for CommandFrame {
     const LEN: usize = COMMAND_FRAME_LEN;
     const SYNC: [u8; 2] = COMMAND_SYNC;
+    const VERSION: u8 = COMMAND_FRAME_VERSION;
     fn decode(frame: &[u8]) -> Result<Self, FrameError> {
         CommandFrame::decode(frame)
     }
@@ -125,7 +127,7 @@ impl<F: LinkFrame> StreamDecoder<F> {
                 self.resync();
                 None
             }
-            3 if byte != PROTOCOL_VERSION => {
+            3 if byte != F::VERSION => {
                 self.stats.version_errors = self.stats.version_errors.wrapping_add(1);
                 self.resync();
                 Some(Err(FrameError::Version { found: byte }))
@@ -192,7 +194,7 @@ impl<F: LinkFrame> StreamDecoder<F> {
 
 /// Whether `bytes` (at most the first three are looked at) can be the start of a frame of type `F`.
 fn could_start<F: LinkFrame>(bytes: &[u8]) -> bool {
-    let expected = [F::SYNC[0], F::SYNC[1], PROTOCOL_VERSION];
+    let expected = [F::SYNC[0], F::SYNC[1], F::VERSION];
     bytes.iter().zip(expected.iter()).all(|(b, e)| b == e)
 }
 

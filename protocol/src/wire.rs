@@ -60,6 +60,7 @@ pub(crate) fn check_envelope(
     frame: &[u8],
     expected_len: usize,
     sync: [u8; 2],
+    expected_version: u8,
 ) -> Result<(), crate::FrameError> {
     use crate::FrameError;
     if frame.len() != expected_len {
@@ -74,7 +75,7 @@ pub(crate) fn check_envelope(
             if [*s0, *s1] != sync {
                 return Err(FrameError::Sync { found: [*s0, *s1] });
             }
-            if *version != crate::PROTOCOL_VERSION {
+            if *version != expected_version {
                 return Err(FrameError::Version { found: *version });
             }
         }

@@ -45,15 +45,18 @@ fn sensor_frame_bytes_sit_at_the_documented_offsets() {
 fn command_frame_bytes_sit_at_the_documented_offsets() {
     let c = CommandFrame {
         seq: 7,
+        frame_time_us: 0x0102_0304,
         mode: Mode::Autonomous,
         servo_us: [1500, 1400, 1600, 1450, 1700],
     };
     let b = c.encode();
-    assert_eq!(b.len(), 17);
-    assert_eq!(&b[..5], &[0xC3, 0x3C, 1, 7, 1]);
-    assert_eq!(&b[5..7], &1500u16.to_le_bytes());
-    assert_eq!(&b[13..15], &1700u16.to_le_bytes());
-    assert_eq!(u16::from_le_bytes([b[15], b[16]]), crc16(&b[..15]));
+    assert_eq!(b.len(), 21);
+    assert_eq!(&b[..4], &[0xC3, 0x3C, 2, 7], "sync, version 2, seq");
+    assert_eq!(&b[4..8], &[0x04, 0x03, 0x02, 0x01], "little-endian u32");
+    assert_eq!(b[8], 1, "mode");
+    assert_eq!(&b[9..11], &1500u16.to_le_bytes());
+    assert_eq!(&b[17..19], &1700u16.to_le_bytes());
+    assert_eq!(u16::from_le_bytes([b[19], b[20]]), crc16(&b[..19]));
     assert_eq!(CommandFrame::decode(&b), Ok(c));
 }
 
@@ -99,6 +102,7 @@ fn decode_reports_each_fault_with_its_own_error() {
     // A sensor frame is never taken for a command frame and vice versa.
     let cmd = CommandFrame {
         seq: 1,
+        frame_time_us: 0,
         mode: Mode::Manual,
         servo_us: [0; 5],
     }
@@ -108,7 +112,7 @@ fn decode_reports_each_fault_with_its_own_error() {
         Err(FrameError::Length { .. })
     ));
     assert!(matches!(
-        CommandFrame::decode(&good[..17]),
+        CommandFrame::decode(&good[..21]),
         Err(FrameError::Sync { .. })
     ));
 }
@@ -217,19 +221,31 @@ fn docs_mux_table_matches_the_code() {
 #[test]
 fn a_command_frame_from_an_independent_encoder_decodes() {
     // Made by Python's standard library, not our encoder:
-    // body = bytes([0xC3, 0x3C, 1, 7, 1]) + struct.pack('<5H', 1500, 1400, 1600, 1450, 1700)
+    // body = bytes([0xC3, 0x3C, 2, 7]) + struct.pack('<I', 0x12345678) + bytes([1])
+    //        + struct.pack('<5H', 1500, 1400, 1600, 1450, 1700)
     // frame = body + struct.pack('<H', binascii.crc_hqx(body, 0xFFFF))
     let bytes = [
-        0xC3, 0x3C, 0x01, 0x07, 0x01, 0xDC, 0x05, 0x78, 0x05, 0x40, 0x06, 0xAA, 0x05, 0xA4, 0x06,
-        0xD5, 0x31,
+        0xC3, 0x3C, 0x02, 0x07, 0x78, 0x56, 0x34, 0x12, 0x01, 0xDC, 0x05, 0x78, 0x05, 0x40, 0x06,
+        0xAA, 0x05, 0xA4, 0x06, 0xAF, 0x08,
     ];
     let c = CommandFrame::decode(&bytes).expect("independently encoded frame decodes");
     assert_eq!(
         c,
         CommandFrame {
             seq: 7,
+            frame_time_us: 0x1234_5678,
             mode: Mode::Autonomous,
             servo_us: [1500, 1400, 1600, 1450, 1700]
         }
+    );
+    // The 17-byte version-1 frame (before the echoed time) is refused for its version.
+    let v1 = [
+        0xC3, 0x3C, 0x01, 0x07, 0x01, 0xDC, 0x05, 0x78, 0x05, 0x40, 0x06, 0xAA, 0x05, 0xA4, 0x06,
+        0xD5, 0x31,
+    ];
+    let mut dec = StreamDecoder::<CommandFrame>::new();
+    assert_eq!(
+        dec.feed(&v1).collect::<Vec<_>>(),
+        [Err(FrameError::Version { found: 1 })]
     );
 }

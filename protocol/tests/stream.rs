@@ -106,6 +106,7 @@ fn command_frames_resync_the_same_way() {
     let cmds: Vec<_> = (0..5u8)
         .map(|k| CommandFrame {
             seq: k,
+            frame_time_us: u32::from(k) * 13_333,
             mode: Mode::Autonomous,
             servo_us: [1500 + k as u16; 5],
         })

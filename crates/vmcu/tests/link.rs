@@ -37,6 +37,7 @@ fn fly_with(
                 if answering(b.t_ns) {
                     let cmd = CommandFrame {
                         seq: f.seq,
+                        frame_time_us: f.imu_mcu_time_us,
                         mode: Mode::Autonomous,
                         servo_us: [1600, 1400, 1550, 1500, 1800],
                     };
@@ -72,14 +73,16 @@ fn commands_fly_until_the_board_stops_then_the_pilot_within_40_ms() {
         .find(|c| c.outputs.mode == Mode::Autonomous)
         .expect("the board took over");
     assert_eq!(autonomous.outputs.widths_us, [1600, 1400, 1550, 1500, 1800]);
-    // The last command arrives 2 ms after the last answered frame plus its 17 bytes on the wire.
+    // The last command arrives 2 ms after the last answered frame plus its 21 bytes on the wire.
     let last_answered = frames
         .iter()
         .filter(|(t, _)| *t < stop_ns)
         .map(|(t, _)| *t)
         .max()
         .expect("frames");
-    let last_command_in = last_answered + 2 * MS + 17 * heli_vmcu::byte_time_ns(230_400);
+    let last_command_in = last_answered
+        + 2 * MS
+        + heli_protocol::COMMAND_FRAME_LEN as u64 * heli_vmcu::byte_time_ns(230_400);
     let failsafe = log
         .iter()
         .find(|c| c.t_ns > stop_ns && c.outputs.mode == Mode::Failsafe)

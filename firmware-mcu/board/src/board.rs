@@ -359,7 +359,7 @@ pub const LINK_TX_CAPACITY: usize = 128;
 pub struct LinkBusy;
 
 /// Spots the end of a command frame in the received byte stream, so that the USART1 handler wakes
-/// the main loop once per command instead of once per byte: `C3 3C` then 15 more bytes. A false
+/// the main loop once per command instead of once per byte: `C3 3C` then 19 more bytes. A false
 /// sync only delays the wake-up to the main loop's next periodic run (≤ 1 ms); the frame itself is
 /// validated by the core.
 #[derive(Debug, Default)]

@@ -38,8 +38,8 @@ prop_compose! {
 }
 
 prop_compose! {
-    pub fn command_frame()(seq in any::<u8>(), mode in mode(), servo_us in any::<[u16; 5]>()) -> CommandFrame {
-        CommandFrame { seq, mode, servo_us }
+    pub fn command_frame()(seq in any::<u8>(), frame_time_us in any::<u32>(), mode in mode(), servo_us in any::<[u16; 5]>()) -> CommandFrame {
+        CommandFrame { seq, frame_time_us, mode, servo_us }
     }
 }
 
