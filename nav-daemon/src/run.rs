@@ -1,7 +1,12 @@
 //! `nav-daemon run`: the loop on the live serial link.
 //!
 //! Reads whatever the port has (50 ms timeout), decodes frames with the protocol's stream decoder,
-//! runs the loop on each, and answers it at once with its command frame. Both directions are
+//! runs the loop on each, and answers the newest at once with its command frame. After a backlog
+//! (the daemon stalled: SIGSTOP, swap, a blocked disk, and the port holds many frames) every frame
+//! still goes through the loop, but only the newest one gets an answer, and only if no whole frame
+//! more is waiting in the port by the time the answer is ready: an answer to an older frame could
+//! only be refused by the MCU as stale (docs/protocol.md, "Freshness"). The answers not sent are
+//! counted (`answers dropped` in the health line and the summary). Both directions are
 //! recorded, with host times, into a capture file that `nav-daemon replay` reads. Once a second it
 //! logs its health: frames per second, CRC errors and dropped bytes, gated measurements, loop time.
 //! A dead link (silence, a device that vanished) never ends the run: the daemon says so, reopens the
@@ -18,7 +23,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use heli_capture::{CaptureWriter, LineSettings, Source};
-use heli_protocol::{SensorFrame, StreamDecoder};
+use heli_protocol::{SensorFrame, StreamDecoder, SENSOR_FRAME_LEN};
 
 use crate::measure::MeasureStats;
 use crate::navloop::{estimate_csv_header, estimate_csv_row, NavLoop};
@@ -68,6 +73,9 @@ pub struct RunSummary {
     pub frames: u64,
     /// Command frames written.
     pub commands: u64,
+    /// Frames the loop ran on but not answered, because a newer frame was already waiting (a
+    /// backlog after a stall).
+    pub answers_dropped: u64,
     /// Link CRC errors.
     pub crc_errors: u32,
     /// Link bytes the decoder discarded (garbage, cut frames).
@@ -82,12 +90,13 @@ impl fmt::Display for RunSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{} frames, {} commands, {} CRC errors, {} bytes dropped, port opened {} times; {}",
+            "{} frames, {} commands, {} CRC errors, {} bytes dropped, port opened {} times, {} answers dropped (backlog); {}",
             self.frames,
             self.commands,
             self.crc_errors,
             self.bytes_dropped,
             self.opens,
+            self.answers_dropped,
             self.measure
         )
     }
@@ -212,16 +221,24 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             let _ = r.write(now_ns, Source::LinkToBoard, chunk);
         }
         let frames: Vec<SensorFrame> = decoder.feed(chunk).filter_map(Result::ok).collect();
-        for frame in frames {
+        let count = frames.len();
+        for (k, frame) in frames.into_iter().enumerate() {
             let t0 = Instant::now();
             let outcome = nav.on_frame(&frame);
             if let Some(cmd) = outcome.command {
-                let bytes = cmd.encode();
-                if p.write_all(&bytes).is_ok() {
-                    summary.commands += 1;
-                }
-                if let Some(r) = recorder.as_mut() {
-                    let _ = r.write(start.elapsed().as_nanos() as u64, Source::LinkToMcu, &bytes);
+                // Asked when the answer is ready, so that the time the loop took counts too.
+                let waiting = p.bytes_to_read().map_or(0, |n| n as usize);
+                if answer_now(k + 1 == count, waiting, decoder.buffered()) {
+                    let bytes = cmd.encode();
+                    if p.write_all(&bytes).is_ok() {
+                        summary.commands += 1;
+                    }
+                    if let Some(r) = recorder.as_mut() {
+                        let _ =
+                            r.write(start.elapsed().as_nanos() as u64, Source::LinkToMcu, &bytes);
+                    }
+                } else {
+                    summary.answers_dropped += 1;
                 }
             }
             let us = t0.elapsed().as_micros();
@@ -251,10 +268,11 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 0
             };
             log::info!(
-                "{:.1} frames/s, CRC errors {}, bytes dropped {}, gated {}, barometer out of range {} stuck {} (raw words), {} excluded by the filter{}, loop {} µs mean {} µs max, heading {}, healthy {}",
+                "{:.1} frames/s, CRC errors {}, bytes dropped {}, answers dropped {}, gated {}, barometer out of range {} stuck {} (raw words), {} excluded by the filter{}, loop {} µs mean {} µs max, heading {}, healthy {}",
                 window_frames as f64 / window.as_secs_f64(),
                 stats.crc_errors,
                 stats.bytes_dropped,
+                summary.answers_dropped,
                 gated,
                 measured.baro_rejected,
                 measured.baro_stuck,
@@ -289,6 +307,14 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         let _ = out.flush();
     }
     Ok(summary)
+}
+
+/// Whether the loop's answer to a frame goes out: only to the newest frame decoded (`newest`), and
+/// only if the port does not hold a whole frame more already (`waiting` bytes unread, `buffered` in
+/// the decoder's partial candidate): that newer frame's answer will follow, and this one would reach
+/// the MCU older than the newest frame it sent.
+fn answer_now(newest: bool, waiting: usize, buffered: usize) -> bool {
+    newest && waiting.saturating_add(buffered) < SENSOR_FRAME_LEN
 }
 
 /// The heading's state for the health line: aligned (and on what), or what it waits for.
@@ -377,6 +403,18 @@ fn utc_stamp(secs: u64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_the_newest_frame_of_a_backlog_is_answered() {
+        // One frame read, nothing (or the start of the next frame) waiting: answered.
+        assert!(answer_now(true, 0, 0));
+        assert!(answer_now(true, 60, 55));
+        // Not the newest frame of the read, or a whole frame more waiting: not answered.
+        assert!(!answer_now(false, 0, 0));
+        assert!(!answer_now(true, 116, 0));
+        assert!(!answer_now(true, 60, 56));
+        assert!(!answer_now(true, usize::MAX, 1));
+    }
 
     #[test]
     fn the_stamp_is_utc_civil_time() {
