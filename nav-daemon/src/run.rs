@@ -227,8 +227,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             let outcome = nav.on_frame(&frame);
             if let Some(cmd) = outcome.command {
                 // Asked when the answer is ready, so that the time the loop took counts too.
-                let waiting = p.bytes_to_read().map_or(0, |n| n as usize);
-                if answer_now(k + 1 == count, waiting, decoder.buffered()) {
+                let newest = k + 1 == count;
+                let waiting = if newest {
+                    p.bytes_to_read().map_or(0, |n| n as usize)
+                } else {
+                    0
+                };
+                if answer_now(newest, waiting, decoder.buffered()) {
                     let bytes = cmd.encode();
                     if p.write_all(&bytes).is_ok() {
                         summary.commands += 1;
