@@ -32,7 +32,13 @@ import time
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 BOARD = os.path.join(ROOT, "firmware-mcu", "board")
 ELF = os.path.join(BOARD, "images", "firmware-board-emulator.elf")
-FRAME_LEN, CMD_LEN = 116, 17
+FRAME_LEN, CMD_LEN = 116, 21
+# Command frame (docs/protocol.md, version 2): seq at 3, the answered frame's imu_mcu_time_us at 4,
+# mode at 8, the 5 servo widths at 9. The MCU applies a command only within CMD_MAX_AGE_S of that
+# time (its clock), and keeps the last SENT_FRAMES_KEPT frames it sent to match it against.
+CMD_SEQ, CMD_TIME, CMD_MODE, CMD_SERVO = 3, 4, 8, 9
+CMD_MAX_AGE_S = 0.040
+SENT_FRAMES_KEPT = 16
 PERIOD_S = 1 / 75
 NAVSOL_LEN = 60
 
@@ -441,7 +447,7 @@ def main():
                     self.link += d[i + 11 : i + 11 + n]
                     del self.link[:-400]
                 elif src == 17 and n == CMD_LEN:
-                    self.modes.append(d[i + 11 + 4])
+                    self.modes.append(d[i + 11 + CMD_MODE])
                 i += 11 + n
             self.pos += i
 
@@ -775,16 +781,17 @@ def analyse(v):
     # cmds[j]: the command answering fa[j] (the daemon answers every frame it decodes, in order):
     # (lower bound of its arrival on the MCU clock = write time - cA, mode)
     def answers(frames, cmds, c):
-        """{index of the frame answered: (lower bound of the command's arrival, mode)}"""
-        out, j = {}, 0
+        """{index of the frame answered: (lower bound of the command's arrival, mode)}: by the
+        (seq, imu_mcu_time_us) the command echoes, which names one frame (the daemon answers only the
+        newest frame of a backlog, so not every frame has an answer)"""
+        by_key = {(f.seq, f.mcu_us): j for j, f in enumerate(frames)}
+        out = {}
         for t, b in cmds:
             if len(b) != CMD_LEN:
                 continue
-            while j < len(frames) and frames[j].seq != b[3]:
-                j += 1
-            if j < len(frames):
-                out[j] = (t - c, b[4])
-                j += 1
+            j = by_key.get((b[CMD_SEQ], struct.unpack_from("<I", b, CMD_TIME)[0]))
+            if j is not None:
+                out[j] = (t - c, b[CMD_MODE])
         return out
 
     cmd_of = answers(fa, cmda, cA)
@@ -814,8 +821,10 @@ def analyse(v):
           f"{max(tb) if tb else float('nan'):.2f} ms; frames until applied {sorted(set(lag))}) and the frames' "
           f"transit (max jitter {max(fwd):.2f} + 2 x fastest {fwd_min:.2f} + 4 = {t_sym:.2f} ms)")
     # Frame k shows the mode of the last command the MCU accepted, if that one arrived within the last
-    # 40 ms (+1 ms servo update), else failsafe. A command answering frame s is accepted if it arrives
-    # before frame s+3 is sent; its arrival is in [a_lo, a_lo + T_back]. A frame is built after its
+    # 40 ms (+1 ms servo update), else failsafe. A command answering frame s is accepted if it is
+    # validated within 40 ms of frame s's IMU time (f.m, the MCU clock) and frame s is still among the
+    # last 16 frames sent; its arrival is in [a_lo, a_lo + T_back], its validation within 1 ms of it
+    # (the main loop, woken by the command or by its 1 kHz tick). A frame is built after its
     # IMU message's first byte (f.m) and before the daemon read it less the fastest transit
     # (f.t - cA): usually within 4 ms of f.m, but after a vCPU stall a burst of frames goes out late,
     # built after commands that arrived meanwhile. So frame k's mode must be that of a command that
@@ -830,6 +839,17 @@ def analyse(v):
         """The latest MCU time frame fr can have been built at: its reading (daemon A's record, or the
         runner's after the kill, on the host clock) less the fastest transit."""
         return max(fr.m, fr.t - cA if id(fr) in in_a else fr.t + offM) + G
+    def possibly_fresh(jj, a):
+        """The command answering fa[jj], arriving from a (lower bound), may have been accepted."""
+        return a <= fa[jj].m + CMD_MAX_AGE_S
+
+    def surely_fresh(jj, a):
+        """... was surely accepted: validated (by a + T_back + 1 ms) within 40 ms of fa[jj]'s IMU time,
+        with fewer than 16 frames possibly built since (frames are built at or after their IMU time)."""
+        late = a + TB + 0.001
+        newer = sum(1 for fr in fa[jj + 1 : jj + 1 + SENT_FRAMES_KEPT] if fr.m <= late)
+        return late <= fa[jj].m + CMD_MAX_AGE_S and newer < SENT_FRAMES_KEPT
+
     viol, one = [], 0
     for f in win:
         k = idx[id(f)]
@@ -844,10 +864,9 @@ def analyse(v):
             if not c:
                 continue
             a = c[0]
-            f3_lo, f3_hi = (fa[jj + 3].m, built_by(fa[jj + 3])) if jj + 3 < len(fa) else (float("inf"),) * 2
-            if a < built_by(f) and a < f3_hi and a + TB + 0.041 > f.m:
+            if a < built_by(f) and possibly_fresh(jj, a) and a + TB + 0.041 > f.m:
                 allowed.add(c[1])
-            if a + TB < f.m and a + TB < f3_lo and a > built_by(f) - 0.040:
+            if a + TB < f.m and surely_fresh(jj, a) and a > built_by(f) - 0.040:
                 sure = True
         if not sure:
             allowed.add(2)
@@ -872,9 +891,9 @@ def analyse(v):
     cmd_w = []  # (lower bound of arrival, widths) for daemons A and B
     for t, b in cmda:
         if len(b) == CMD_LEN:
-            cmd_w.append((t - cA, tuple(struct.unpack_from("<5H", b, 5))))
+            cmd_w.append((t - cA, tuple(struct.unpack_from("<5H", b, CMD_SERVO))))
     if fb:
-        cmd_w += [(t - cB, tuple(struct.unpack_from("<5H", b, 5))) for t, b in cmdb if len(b) == CMD_LEN]
+        cmd_w += [(t - cB, tuple(struct.unpack_from("<5H", b, CMD_SERVO))) for t, b in cmdb if len(b) == CMD_LEN]
     auto_lines = [(float(t), tuple(int(x) for x in s.split(","))) for t, m, s in hl if m.startswith("auto")]
     match = sum(1 for tl, sv in auto_lines
                 if any(w == sv and tl - 0.1 < a < tl for a, w in cmd_w))
@@ -1009,16 +1028,16 @@ def analyse(v):
         # than the next frame's IMU time, so a filter on f.m alone can cut one out of the middle
         inside = [k for k, f in enumerate(fa) if l0.m - 0.5 <= f.m <= l1.m + 0.5]
         around = fa[inside[0]:inside[-1] + 1] if inside else []
-        # a command answering frame s is stale when it is processed after frame s+3 was sent (built
-        # within 4 ms of its IMU time): surely if written after that, possibly if within T_back
+        # a command answering frame s is stale when it is validated more than 40 ms after frame s's
+        # IMU time (or s left the MCU's record of 16 frames): surely if its earliest arrival is past
+        # that, possibly if it may have been
         sure = maybe = n_c = 0
         for j, (a, mode) in cmd_of.items():
-            if r0.m <= a <= r1.m and j + 3 < len(fa):
+            if r0.m <= a <= r1.m:
                 n_c += 1
-                f3 = fa[j + 3].m
-                if a > f3 + UART_GAP_MIN_MS / 1e3:
+                if not possibly_fresh(j, a):
                     sure += 1
-                elif a + T_back / 1e3 > f3:
+                elif not surely_fresh(j, a):
                     maybe += 1
         ok = dl == len(LINK_GARBAGE) and sure <= dr <= sure + maybe and gaps(around) == 0
         check("garbage on the link dropped and counted, nothing else lost", ok,
