@@ -55,7 +55,8 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Run on the serial link to the MCU: estimate, control, answer every frame with a command.
+    /// Run on the serial link to the MCU: estimate, control, answer each frame with a command (after a
+    /// stall, only the newest of the backlog).
     Run {
         /// Serial device (e.g. /dev/ttyS1, or a pty).
         #[arg(long)]

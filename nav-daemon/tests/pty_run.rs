@@ -1,6 +1,11 @@
 //! `nav-daemon run` on a real pseudo-terminal: a test thread plays the MCU on the master side, the
 //! daemon binary opens the slave with the real serialport code, answers every frame, records the link,
 //! and the recording replays to exactly the estimate the raw stream gives.
+//!
+//! "Every frame": the daemon answers only the newest frame when it finds a whole frame more waiting
+//! (a backlog), and counts the others (`answers dropped`). On a loaded test machine a scheduling
+//! delay of a frame period makes such a backlog, so the tests accept answers dropped that the daemon
+//! counted, up to a tenth of the frames; every command still answers its frame, in order.
 
 #![cfg(unix)]
 
@@ -82,6 +87,49 @@ impl Mcu {
     }
 }
 
+/// The summary's (frames, commands, answers dropped).
+fn summary(log: &str) -> (usize, usize, usize) {
+    let line = log
+        .lines()
+        .rev()
+        .find(|l| l.contains("answers dropped (backlog)"))
+        .unwrap_or_else(|| panic!("no summary in:\n{log}"));
+    let before = |label: &str| -> usize {
+        let at = line
+            .find(label)
+            .unwrap_or_else(|| panic!("{label} in {line}"));
+        line[..at]
+            .split(|c: char| !c.is_ascii_digit())
+            .rfind(|s| !s.is_empty())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("a number before {label} in {line}"))
+    };
+    (
+        before(" frames,"),
+        before(" commands,"),
+        before(" answers dropped"),
+    )
+}
+
+/// The commands answer `frames` in order, each its own frame (seq and IMU time), and every frame
+/// not answered is one the daemon counted as dropped (at most a tenth of them).
+fn assert_answered(commands: &[CommandFrame], frames: &[&SensorFrame], log: &str) {
+    let (_, sent, dropped) = summary(log);
+    assert_eq!(commands.len(), sent, "commands received = sent\n{log}");
+    assert_eq!(sent + dropped, frames.len(), "answered or counted\n{log}");
+    assert!(
+        dropped * 10 <= frames.len(),
+        "{dropped} answers dropped\n{log}"
+    );
+    let mut rest = frames.iter();
+    for c in commands {
+        assert!(
+            rest.any(|f| f.seq == c.seq && f.imu_mcu_time_us == c.frame_time_us),
+            "{c:?} answers no later frame\n{log}"
+        );
+    }
+}
+
 /// Waits for the daemon (it ends after its `--duration-s`); its output and its stderr as text.
 fn finish(daemon: Child) -> (Output, String) {
     let out = daemon
@@ -117,11 +165,8 @@ fn run_answers_every_frame_over_a_pty_and_its_recording_replays_identically() {
         log.contains("frames/s"),
         "the health line is logged once a second:\n{log}"
     );
-    // One command per frame, answering its sequence number, none corrupted.
-    assert_eq!(mcu.commands.len(), frames.len(), "daemon log:\n{log}");
-    for (c, f) in mcu.commands.iter().zip(&frames) {
-        assert_eq!(c.seq, f.seq);
-    }
+    // One command per frame (or counted as dropped), answering its frame, none corrupted.
+    assert_answered(&mcu.commands, &frames.iter().collect::<Vec<_>>(), &log);
     assert_eq!(mcu.answers.stats().crc_errors, 0);
     // The recording opens with the link's speed, both directions (capture source 7).
     let bytes = std::fs::read(&record).expect("recording");
@@ -196,21 +241,20 @@ fn garbage_gaps_and_silence_on_the_line_cost_only_themselves() {
         "the silence is reported:\n{log}"
     );
     // Every intact frame answered (the cut one is the only frame lost), in order.
-    let expected: Vec<u8> = frames
+    let expected: Vec<&SensorFrame> = frames
         .iter()
         .enumerate()
         .filter(|(k, _)| *k != 70)
-        .map(|(_, f)| f.seq)
+        .map(|(_, f)| f)
         .collect();
-    let got: Vec<u8> = mcu.commands.iter().map(|c| c.seq).collect();
-    assert_eq!(got, expected, "daemon log:\n{log}");
+    assert_answered(&mcu.commands, &expected, &log);
     // And the daemon counted exactly what was bad: the garbage and the cut frame's bytes (its CRC,
     // taken over the next frame's first bytes, failed once), nothing more.
     let dropped = 60 * GARBAGE.len() + CUT_AT;
     let summary = format!(
         "{} frames, {} commands, 1 CRC errors, {dropped} bytes dropped",
         expected.len(),
-        expected.len()
+        mcu.commands.len()
     );
     assert!(log.contains(&summary), "expected '{summary}' in:\n{log}");
 }
@@ -244,9 +288,11 @@ fn a_signal_stops_the_run_with_its_summary_and_a_whole_recording() {
         );
         assert!(out.status.success(), "{signal}: {:?}\n{log}", out.status);
         assert!(log.contains("stopped by a signal"), "{log}");
-        assert!(
-            log.contains("75 frames, 75 commands"),
-            "{signal}: the summary\n{log}"
+        assert!(log.contains("75 frames, "), "{signal}: the summary\n{log}");
+        assert_answered(
+            &mcu.commands,
+            &frames.iter().take(75).collect::<Vec<_>>(),
+            &log,
         );
         // The old file is untouched; the new one, beside it, reads whole.
         assert_eq!(
