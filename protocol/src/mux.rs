@@ -50,7 +50,8 @@ pub enum MuxId {
     BaroRangeErrors = 0x17,
     /// UART receive overruns, all ports.
     UartOverruns = 0x18,
-    /// Command frames rejected (CRC, version, mode, stale sequence).
+    /// Command frames rejected (CRC, version, mode, stale: answering no frame sent in the last
+    /// 40 ms, by its echoed `seq` and `imu_mcu_time_us`).
     CommandsRejected = 0x19,
     /// Bytes the command-link receiver discarded.
     LinkBytesDropped = 0x1A,
