@@ -176,34 +176,43 @@ struct Sample<T> {
 /// answering a frame that dropped out is refused (128 bytes of RAM).
 pub const SENT_FRAMES_KEPT: usize = 16;
 
-/// The `(seq, imu_mcu_time_us)` of the frames sent last, newest last: what a command must echo.
+/// The `(seq, imu_mcu_time_us)` of the last [`SENT_FRAMES_KEPT`] frames sent, each in the slot of its
+/// `seq` modulo [`SENT_FRAMES_KEPT`] (consecutive frames have consecutive `seq`): what a command must
+/// echo.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct SentFrames {
-    frames: [Option<(u8, u32)>; SENT_FRAMES_KEPT],
-    next: usize,
+    slots: [Option<(u8, u32)>; SENT_FRAMES_KEPT],
 }
 
 impl SentFrames {
     const fn new() -> Self {
         Self {
-            frames: [None; SENT_FRAMES_KEPT],
-            next: 0,
+            slots: [None; SENT_FRAMES_KEPT],
         }
     }
 
+    fn slot(seq: u8) -> usize {
+        usize::from(seq) % SENT_FRAMES_KEPT
+    }
+
     fn note(&mut self, seq: u8, t_us: u32) {
-        if let Some(slot) = self.frames.get_mut(self.next) {
+        if let Some(slot) = self.slots.get_mut(Self::slot(seq)) {
             *slot = Some((seq, t_us));
         }
-        self.next = (self.next + 1) % SENT_FRAMES_KEPT;
     }
 
     /// Whether `cmd` answers a frame sent (by this record) whose IMU time is at most `max_age_us`
     /// before `now_us`. The age is taken from the record, not from the command.
     fn fresh(&self, cmd: &CommandFrame, now_us: u32, max_age_us: u32) -> bool {
-        self.frames.iter().flatten().any(|&(seq, t_us)| {
-            seq == cmd.seq && t_us == cmd.frame_time_us && now_us.wrapping_sub(t_us) <= max_age_us
-        })
+        self.slots
+            .get(Self::slot(cmd.seq))
+            .copied()
+            .flatten()
+            .is_some_and(|(seq, t_us)| {
+                seq == cmd.seq
+                    && t_us == cmd.frame_time_us
+                    && now_us.wrapping_sub(t_us) <= max_age_us
+            })
     }
 }
 
