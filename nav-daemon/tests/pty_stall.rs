@@ -15,7 +15,7 @@
 //!
 //! Both halves are needed, and both are exercised: the daemon answers only the newest frame of the
 //! backlog (so after the plain stalls no stale command reaches the core at all), and a last stall is
-//! followed by 200 ms in which the MCU's frames are lost too (a UART buffer that kept only the
+//! followed by 500 ms in which the MCU's frames are lost too (a UART buffer that kept only the
 //! oldest bytes): the newest frame the daemon then has is seconds old, its answer goes out, and the
 //! core must refuse it.
 //!
@@ -301,9 +301,11 @@ fn run_with_stalls(stalls: &[Stall]) {
             "{:?} stall: first command applied {after_ms} ms after SIGCONT",
             r.stall.length
         );
+        // Seven in ten of the frames sent in those 2 s once the line is no more quiet.
+        let expected = ((2.0 - r.stall.quiet_after.as_secs_f64()) * 75.0 * 0.7) as usize;
         assert!(
-            in_window > 100,
-            "{:?} stall: {in_window} commands applied",
+            in_window > expected,
+            "{:?} stall: {in_window} commands applied, expected more than {expected}",
             r.stall.length
         );
         if !r.stall.quiet_after.is_zero() {
@@ -343,7 +345,7 @@ fn stall(seconds: u64) -> Stall {
 #[test]
 fn a_stalled_daemon_never_gets_a_command_applied_more_than_40_ms_after_its_frame() {
     let quiet = Stall {
-        quiet_after: Duration::from_millis(200),
+        quiet_after: Duration::from_millis(500),
         ..stall(4)
     };
     run_with_stalls(&[stall(2), stall(4), stall(8), quiet]);
