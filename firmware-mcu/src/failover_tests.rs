@@ -114,6 +114,7 @@ impl Board {
                     if commands {
                         let cmd = CommandFrame {
                             seq: f.seq,
+                            frame_time_us: f.imu_mcu_time_us,
                             mode: Mode::Autonomous,
                             servo_us: COMMAND,
                         };
@@ -369,10 +370,12 @@ fn after_a_stall_only_a_command_answering_a_new_frame_flies_again() {
             assert!(back - b.main_loop_stalled_until <= IMU_PERIOD_US + ANSWER_US + TICK_US);
         } else {
             // Without the drop, the queued answer still answers the last frame sent (the sequence
-            // did not move during the stall): accepted as new, 100 ms late.
+            // did not move during the stall), which the 8-bit sequence check took as new, 100 ms
+            // late; the freshness check by the frame's time (the echoed `frame_time_us`, 40 ms)
+            // refuses it on its own: each defence suffices.
             assert_eq!(
-                b.servos, COMMAND,
-                "the old board flies a 100 ms old command"
+                b.servos, PILOT,
+                "a 100 ms old command is refused by its frame's time"
             );
         }
     }
