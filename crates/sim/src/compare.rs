@@ -381,6 +381,7 @@ pub fn compare(
                     peer_px4: opts.peer_px4 && model == ProcessModel::Helicopter,
                     world: None,
                     airframe: None,
+                    gap: None,
                 };
                 let result =
                     fly(&flight, |_| {}).map_err(|e| CompareError::Flight(s, m, e.to_string()))?;

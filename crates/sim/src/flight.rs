@@ -52,6 +52,34 @@ pub struct FlightOptions {
     /// The flown airframe (its nominal parameters and conventions: the truth perturbs them);
     /// `None`: the seed's ([`crate::airframe::Airframe::draw`]).
     pub airframe: Option<crate::airframe::Airframe>,
+    /// Frames lost on their way to the daemon over a stretch of the flight (a link outage, a
+    /// stalled daemon whose backlog is dropped); `None`: every frame arrives.
+    pub gap: Option<FrameGap>,
+}
+
+/// A stretch of simulated time over which no byte of the MCU's frames reaches the daemon (and so
+/// no command comes back: the MCU falls to failsafe after its command timeout and passes the
+/// pilot's sticks to the servos). The lost bytes are not in `link.cap` either (it records what
+/// the daemon received), so a replay of it sees the same gap.
+///
+/// With a gap, the autonomous scenarios (`hover`) fly with a *safety pilot*: the scenario's
+/// sticks until the gap, then a skilled pilot holding the hover point on the true state
+/// ([`crate::scenario::safety_pilot`]) whose sticks the MCU passes to the servos whenever it is
+/// in failsafe, as a test pilot's would be: the helicopter is there to be taken back.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameGap {
+    /// Simulated time the gap starts, s.
+    pub at_s: f64,
+    /// Its length, s.
+    pub duration_s: f64,
+}
+
+impl FrameGap {
+    /// Whether a byte at true time `t_ns` is lost.
+    pub fn contains_ns(&self, t_ns: u64) -> bool {
+        let t_s = t_ns as f64 * 1e-9;
+        t_s >= self.at_s && t_s < self.at_s + self.duration_s
+    }
 }
 
 impl FlightOptions {
@@ -77,6 +105,7 @@ impl FlightOptions {
             peer_px4: false,
             world: None,
             airframe: None,
+            gap: None,
         }
     }
 }
@@ -281,7 +310,15 @@ pub fn fly(
     let mut truth =
         Truth::new(setup.truth).map_err(|e| FlightError::Setup(format!("truth: {e:?}")))?;
     let mut sensors = Sensors::new(setup.sensors.clone(), opts.seed);
-    if let Some(pilot) = setup.pilot {
+    let pilot = match (opts.gap, setup.hover_point) {
+        (Some(gap), Some(_)) => crate::scenario::safety_pilot(
+            setup.world.heading_rad,
+            &setup.airframe.nominal,
+            gap.at_s,
+        ),
+        _ => setup.pilot,
+    };
+    if let Some(pilot) = pilot {
         sensors.set_pilot(pilot);
     }
     let sim_frame = LocalNed::new(heli_ekf::geodesy::geodetic_to_ecef(
@@ -414,6 +451,9 @@ pub fn fly(
         for sub in 1..=10u64 {
             let t_link_ns = t_ns - dt_ns + sub * dt_ns / 10;
             for b in vm.run_until(t_link_ns) {
+                if opts.gap.is_some_and(|g| g.contains_ns(b.t_ns)) {
+                    continue; // lost on the way (FrameGap)
+                }
                 out.link
                     .write(b.t_ns, Source::LinkToBoard, &[b.byte])
                     .map_err(out.io("link.cap"))?;

@@ -62,6 +62,14 @@ enum Command {
         /// truth perturbs them as usual) instead of the one the seed draws from the family.
         #[arg(long)]
         airframe: Option<PathBuf>,
+        /// Lose every frame on its way to the daemon from this simulated time on, s (a link
+        /// outage or a stalled daemon; with --gap-s). The hover then flies with a safety pilot
+        /// holding the hover point while the MCU is in failsafe.
+        #[arg(long, requires = "gap_s")]
+        gap_at_s: Option<f64>,
+        /// The gap's length, s (with --gap-at-s).
+        #[arg(long, requires = "gap_at_s")]
+        gap_s: Option<f64>,
     },
     /// Fly every scenario with both process models (and PX4 EKF2 beside them with --peer-px4) and
     /// write one markdown table per scenario to OUT/compare.md (the tables of docs/simulation.md).
@@ -182,7 +190,25 @@ fn main() -> ExitCode {
             paper_world,
             heading_deg,
             airframe,
+            gap_at_s,
+            gap_s,
         } => {
+            let gap = match (gap_at_s, gap_s) {
+                (Some(at_s), Some(duration_s)) => {
+                    if !(at_s.is_finite()
+                        && at_s >= 0.0
+                        && duration_s.is_finite()
+                        && duration_s > 0.0)
+                    {
+                        eprintln!(
+                            "heli-sim: --gap-at-s must be a time ≥ 0 s and --gap-s a length > 0 s, not {at_s} and {duration_s}"
+                        );
+                        return ExitCode::FAILURE;
+                    }
+                    Some(heli_sim::flight::FrameGap { at_s, duration_s })
+                }
+                _ => None,
+            };
             let airframe = match airframe {
                 None => None,
                 Some(path) => match heli_config::load(&path) {
@@ -225,6 +251,7 @@ fn main() -> ExitCode {
                 peer_px4,
                 world: Some(world),
                 airframe,
+                gap,
             };
             let result: Result<FlightResult, _> = fly(&opts, |t| progress_bar(t, duration_s));
             eprintln!();

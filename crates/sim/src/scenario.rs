@@ -258,6 +258,52 @@ fn trim_widths(airframe: &Parameters, mode_us: u16) -> [u16; 6] {
     ]
 }
 
+/// The safety pilot of an autonomous flight with a frame gap ([`crate::flight::FrameGap`]): the
+/// hover scenario's sticks (trim, collective down; the mode switch at manual until [`ENGAGE_S`],
+/// then at autonomous) until `from_s`, the gap's start, so that the flight is the scenario's until
+/// then; from `from_s` on the sticks of a skilled pilot holding the hover point (3 m above the
+/// take-off point, facing the heading on the skids) on the true state, the mode switch at
+/// autonomous. The MCU passes those sticks to the servos only while it is in failsafe (no command
+/// from the daemon, or the daemon asking for it): the helicopter stays where the daemon can take
+/// it back. `None` if the airframe's hover controller cannot be designed.
+pub fn safety_pilot(
+    heading_rad: f64,
+    airframe: &Parameters,
+    from_s: f64,
+) -> Option<Box<dyn Pilot>> {
+    let holding = SkilledPilot::new(hover_path, heading_rad, airframe)?;
+    Some(Box::new(SafetyPilot {
+        before: ConstantPilot {
+            widths: trim_widths(airframe, MODE_AUTONOMOUS_US),
+            engage_s: ENGAGE_S,
+        },
+        holding,
+        from_s,
+    }))
+}
+
+struct SafetyPilot {
+    before: ConstantPilot,
+    holding: SkilledPilot,
+    from_s: f64,
+}
+
+impl Pilot for SafetyPilot {
+    fn widths_us(&mut self, t_s: f64, truth: &Truth) -> [u16; 6] {
+        if t_s < self.from_s.max(ENGAGE_S) {
+            return self.before.widths_us(t_s, truth);
+        }
+        let mut w = self.holding.widths_us(t_s, truth);
+        w[5] = MODE_AUTONOMOUS_US;
+        w
+    }
+}
+
+/// The hover scenario's point, held from the hand-over on.
+fn hover_path(_t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
+    (Vector3::new(0.0, 0.0, -3.0), Vector3::zeros(), false)
+}
+
 /// Target of the pilot at time t: (NED position, NED velocity, land-and-idle).
 type Path = fn(f64) -> (Vector3<f64>, Vector3<f64>, bool);
 
