@@ -329,6 +329,22 @@ fn estimator(cx: Ctx<'_>, e: Option<&raw::RawEstimator>, ekf: &mut EkfConfig) ->
         ekf.history_s,
         num(Rule::PositiveAtMost(10.0), unit::S),
     )?;
+    // Above the GPS's period (0.25 s) and a few gated fixes; beyond 10 s an estimate on the IMU
+    // and the model alone would pass for healthy.
+    ekf.max_aid_silence_s = cx.opt_number(
+        "estimator.max_aid_silence_s",
+        &e.max_aid_silence_s,
+        ekf.max_aid_silence_s,
+        num(Rule::Range(0.5, 10.0), unit::S),
+    )?;
+    // A re-initialisation needs a few frames to tell (0.5 s); beyond a minute the pilot has long
+    // had the helicopter.
+    ekf.reinit_after_unhealthy_s = cx.opt_number(
+        "estimator.reinit_after_unhealthy_s",
+        &e.reinit_after_unhealthy_s,
+        ekf.reinit_after_unhealthy_s,
+        num(Rule::Range(0.5, 60.0), unit::S),
+    )?;
     if let Some(v) = &e.mag_reference_ut {
         let key = "estimator.mag_reference_ut";
         let expected =

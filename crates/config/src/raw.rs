@@ -165,6 +165,8 @@ pub(crate) struct RawEstimator {
     pub process_model: Leaf,
     pub history_s: Leaf,
     pub mag_reference_ut: Leaf,
+    pub max_aid_silence_s: Leaf,
+    pub reinit_after_unhealthy_s: Leaf,
 }
 
 /// `[serial]`.

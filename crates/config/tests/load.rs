@@ -451,6 +451,16 @@ fn out_of_range_values_are_rejected_with_their_key() {
             "expected a non-negative number of seconds below estimator.history_s (0.6), found 0.7",
         ),
         (
+            "[estimator]\nmax_aid_silence_s = 0.1",
+            "estimator.max_aid_silence_s",
+            "expected a number of seconds from 0.5 to 10, found 0.1",
+        ),
+        (
+            "[estimator]\nreinit_after_unhealthy_s = 600.0",
+            "estimator.reinit_after_unhealthy_s",
+            "expected a number of seconds from 0.5 to 60, found 600.0",
+        ),
+        (
             "[estimator]\nprocess_model = \"ins\"",
             "estimator.process_model",
             "expected \"helicopter\" or \"kinematic\", found \"ins\"",
@@ -595,6 +605,8 @@ fn missing_optional_sections_use_defaults() {
     assert_eq!(cfg.serial.baud, 230_400);
     assert_eq!(cfg.link.command_timeout_ms, 40);
     assert_eq!(cfg.ekf.history_s, 0.6);
+    assert_eq!(cfg.ekf.max_aid_silence_s, 1.5);
+    assert_eq!(cfg.ekf.reinit_after_unhealthy_s, 3.0);
     assert_eq!(cfg.ekf.mag_reference, MagReference::Wmm, "the default");
     assert_eq!(
         cfg.ekf.notches,

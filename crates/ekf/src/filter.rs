@@ -47,6 +47,8 @@ use crate::notch::ImuNotches;
 use crate::process::{
     self, advance, ImuInputNoise, ImuSample, Inputs, Linearisation, ProcessModel,
 };
+pub use crate::recovery::{AidComplaint, ReinitReason, ReinitStats};
+use crate::recovery::{AidWatch, REINIT_MIN_IMU_SAMPLES};
 use crate::ring::Ring;
 use crate::site::{self, GpsTime, SiteError, SiteField};
 use crate::update::{
@@ -110,6 +112,13 @@ pub struct EkfConfig {
     /// IMU samples averaged for the initial attitude (a single sample carries the vibration: 0.4
     /// m/s² of 25 Hz residual is 2.5° of tilt). 38 ≈ 0.5 s at 75 Hz.
     pub init_samples: usize,
+    /// Longest an aid's samples may all be refused (gated, invalid, too old), or every aid go
+    /// unfused, before the estimate is unhealthy; also the longest the covariance may stand
+    /// still, s ([`crate::recovery`]).
+    pub max_aid_silence_s: f64,
+    /// An estimate unhealthy for longer than this (having been healthy), with GPS fixes arriving,
+    /// is re-initialised at the next usable fix, s ([`crate::recovery`]).
+    pub reinit_after_unhealthy_s: f64,
 }
 
 /// One aid, converted to SI by the caller (the frame decoder), with its time.
@@ -327,6 +336,20 @@ pub struct Filter {
     /// The run of identical barometer read-outs ([`crate::baro_watch`]).
     baro_run: BaroRun,
     baro_stuck_stats: BaroStuckStats,
+    /// When each aid was last fused and refused ([`crate::recovery`]).
+    aid_watch: AidWatch,
+    /// The covariance's diagonal after the previous step, and the time it last changed, s.
+    p_diagonal: (Vector, f64),
+    /// Why the estimate waits for a re-initialisation, if it does.
+    reinit_pending: Option<ReinitReason>,
+    /// Since when the estimate has been unhealthy, having been healthy (`None`: healthy, or never
+    /// healthy yet).
+    unhealthy_since_s: Option<f64>,
+    /// The estimate has been healthy since the last (re-)initialisation.
+    been_healthy: bool,
+    /// Time of the last usable GPS fix filed, s.
+    last_usable_fix_s: Option<f64>,
+    reinit_stats: ReinitStats,
 }
 
 /// Consecutive bit-identical gyro samples after which the gyro is declared stuck (0.2 s at 75 Hz):
@@ -359,6 +382,13 @@ impl Filter {
             frame_field: FrameFieldMean::default(),
             baro_run: BaroRun::default(),
             baro_stuck_stats: BaroStuckStats::default(),
+            aid_watch: AidWatch::default(),
+            p_diagonal: (Vector::zeros(), f64::NAN),
+            reinit_pending: None,
+            unhealthy_since_s: None,
+            been_healthy: false,
+            last_usable_fix_s: None,
+            reinit_stats: ReinitStats::default(),
             heading: HeadingStatus {
                 site_field: match cfg.mag_reference {
                     MagReference::Fixed(field_ned_t) => Some(SiteField {
@@ -544,7 +574,9 @@ impl Filter {
     /// Whether the estimate is fit to fly on: finite, its heading known, its attitude and velocity
     /// uncertainty small, and — for the kinematic model, whose attitude is the gyros' integral — the
     /// gyros alive (a stuck or dead gyro integrates a constant rate: the attitude is then fiction,
-    /// whatever its covariance says; the helicopter model carries the rates instead, §5.3.1).
+    /// whatever its covariance says; the helicopter model carries the rates instead, §5.3.1); not
+    /// stale (waiting for a re-initialisation after a frame gap); its aids being fused and its
+    /// covariance moving ([`Self::aid_complaint`], [`crate::recovery`]).
     pub fn healthy(&self) -> bool {
         let p = self.est.p.current();
         let finite = all_finite(self.est.x.0.as_slice()) && all_finite(p.as_slice());
@@ -555,6 +587,36 @@ impl Filter {
             && !(gyro_needed && self.gyro_stuck())
             && (s::Q0..=s::Q3).all(|i| p[(i, i)] < 0.01)
             && (s::U..=s::W).all(|i| p[(i, i)] < 4.0)
+            && self.reinit_pending != Some(ReinitReason::FrameGap)
+            && self.aid_complaint().is_none()
+            && self.covariance_moves()
+    }
+
+    /// What the aids say against the estimate now, if anything: an aid whose samples have all
+    /// been refused for longer than `max_aid_silence_s`, or none fused for that long.
+    pub fn aid_complaint(&self) -> Option<AidComplaint> {
+        let now = self.time_s()?;
+        self.aid_watch
+            .complaint(now, self.aiding.cfg.max_aid_silence_s)
+    }
+
+    /// Whether the covariance's diagonal changed within the last `max_aid_silence_s`.
+    pub fn covariance_moves(&self) -> bool {
+        let (_, moved_s) = self.p_diagonal;
+        match self.time_s() {
+            Some(now) => now - moved_s <= self.aiding.cfg.max_aid_silence_s,
+            None => false,
+        }
+    }
+
+    /// What the filter did to recover ([`crate::recovery`]).
+    pub fn reinit_stats(&self) -> &ReinitStats {
+        &self.reinit_stats
+    }
+
+    /// Why the estimate waits for a re-initialisation, if it does.
+    pub fn reinit_pending(&self) -> Option<ReinitReason> {
+        self.reinit_pending
     }
 
     /// One IMU-synchronous step at `t_s`: predicts from the previous step with the inputs applied
@@ -606,8 +668,21 @@ impl Filter {
             });
             self.initialize(t_s, &mean, mag.as_slice(), on_ground);
             self.push_node(t_s, controls, on_ground, Some(sample));
+            self.aid_watch.restart(t_s);
+            self.p_diagonal = (self.est.p.current().diagonal(), t_s);
             self.add_aids(aids.iter());
             return;
+        }
+        if self
+            .time_s()
+            .is_some_and(|t_prev| t_s - t_prev > self.aiding.cfg.history_s)
+        {
+            // Frames stopped for longer than the history: the estimate is not carried across the
+            // gap but marked stale until a re-initialisation ([`crate::recovery`]); the history
+            // starts again from here.
+            self.reinit_stats.frame_gaps += 1;
+            self.reinit_pending = Some(ReinitReason::FrameGap);
+            self.history.clear();
         }
         if let Some(t_prev) = self.time_s() {
             let (x, p) = (&self.est.x, self.est.p.current());
@@ -662,6 +737,190 @@ impl Filter {
         // The others (at or after t_s): at the new node, fused after its IMU update.
         self.add_aids(aids.iter().filter(|a| !before_now(a)));
         self.guard(t_s);
+        self.watch_covariance(t_s);
+        self.watch_health(t_s, aids);
+    }
+
+    /// Notes whether the covariance's diagonal changed in this step.
+    fn watch_covariance(&mut self, t_s: f64) {
+        let diagonal = self.est.p.current().diagonal();
+        if diagonal != self.p_diagonal.0 {
+            self.p_diagonal = (diagonal, t_s);
+        }
+    }
+
+    /// Keeps the time the estimate has been unhealthy, and re-initialises it at a usable GPS fix
+    /// among `aids` when it waits for one ([`crate::recovery`]).
+    fn watch_health(&mut self, t_s: f64, aids: &[TimedAid]) {
+        if self.healthy() {
+            self.been_healthy = true;
+            self.unhealthy_since_s = None;
+            if self.reinit_pending == Some(ReinitReason::Unhealthy) {
+                self.reinit_pending = None;
+            }
+        } else if self.been_healthy {
+            let since = *self.unhealthy_since_s.get_or_insert(t_s);
+            if t_s - since > self.aiding.cfg.reinit_after_unhealthy_s
+                && self.reinit_pending.is_none()
+            {
+                self.reinit_pending = Some(ReinitReason::Unhealthy);
+            }
+        }
+        let max_gps = self.aiding.cfg.gps_max_p_acc_m;
+        let usable = |a: &&TimedAid| match a.aid {
+            Aid::Gps {
+                ecef_m,
+                ecef_vel_mps,
+                p_acc_m,
+                s_acc_mps,
+                fix_ok,
+                ..
+            } => {
+                fix_ok
+                    && p_acc_m <= max_gps
+                    && s_acc_mps.is_finite()
+                    && a.t_s.is_finite()
+                    && all_finite(ecef_m.as_slice())
+                    && all_finite(ecef_vel_mps.as_slice())
+            }
+            _ => false,
+        };
+        let Some(fix) = aids.iter().filter(usable).last() else {
+            return;
+        };
+        // Fixes are flowing: the previous usable one came within the aids' silence.
+        let flowing = self
+            .last_usable_fix_s
+            .is_some_and(|t| fix.t_s - t <= self.aiding.cfg.max_aid_silence_s);
+        self.last_usable_fix_s = Some(fix.t_s);
+        let reason = match self.reinit_pending {
+            Some(ReinitReason::FrameGap) => ReinitReason::FrameGap,
+            Some(ReinitReason::Unhealthy) if flowing => ReinitReason::Unhealthy,
+            _ => return,
+        };
+        if self.reinitialize_from_fix(t_s, fix) {
+            let st = &mut self.reinit_stats;
+            match reason {
+                ReinitReason::FrameGap => st.after_gap += 1,
+                ReinitReason::Unhealthy => st.after_unhealthy += 1,
+            }
+            st.last = Some((t_s, reason));
+            self.reinit_pending = None;
+            self.unhealthy_since_s = None;
+        }
+    }
+
+    /// Re-initialises the estimate at `t_s` from the GPS fix `fix`, the accelerometer, gyro and
+    /// magnetometer samples in the history and the heading's reference
+    /// ([`crate::recovery`]); `false` (nothing changed) when those are not there yet.
+    fn reinitialize_from_fix(&mut self, t_s: f64, fix: &TimedAid) -> bool {
+        let Aid::Gps {
+            ecef_m,
+            ecef_vel_mps,
+            p_acc_m,
+            s_acc_mps,
+            ..
+        } = fix.aid
+        else {
+            return false;
+        };
+        let (Some(frame), Some(reference)) = (self.aiding.gps_frame, self.aiding.mag_reference)
+        else {
+            return false;
+        };
+        let (mut n, mut f, mut w) = (0usize, Vector3::zeros(), Vector3::zeros());
+        for node in self.history.iter() {
+            if let Some(imu) = node.imu {
+                n += 1;
+                f += imu.f_b_mps2;
+                w += imu.omega_b_radps;
+            }
+        }
+        if n < REINIT_MIN_IMU_SAMPLES {
+            return false;
+        }
+        let (f, w) = (f / n as f64, w / n as f64);
+        let roll = (-f.y).atan2(-f.z);
+        let pitch = f.x.atan2((f.y * f.y + f.z * f.z).sqrt());
+        let tilt = UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
+        let mut field = FrameFieldMean::default();
+        for node in self.history.iter() {
+            for (a, _, _) in &node.aids {
+                if let Aid::Mag(m_b) = a.aid {
+                    field.add(&tilt, &m_b);
+                }
+            }
+        }
+        let Some(delta) = field.heading_offset(&reference) else {
+            return false;
+        };
+        let Some(newest) = self.history.back() else {
+            return false;
+        };
+        let (controls, on_ground, imu) = (newest.controls, newest.on_ground, newest.imu);
+        let age_s = (t_s - fix.t_s).max(0.0);
+        let vel = frame.velocity(ecef_vel_mps);
+        let mut pos = frame.position(ecef_m) + vel * age_s;
+        pos.z -= self.aiding.gps_down_offset.mean_m;
+        let cfg = &self.aiding.cfg;
+        let sp = p_acc_m.max(cfg.gps_pos_sigma_min_m);
+        let sv = s_acc_mps.max(cfg.gps_vel_sigma_min_mps);
+        let mut p = Cov::from_diagonal(&cfg.p0_sigma.map(|v| v * v));
+        for i in s::X..s::X + 3 {
+            p[(i, i)] = sp * sp + (sv * age_s).powi(2);
+        }
+        // The height: the barometer's newest read-out in the history, when the barometer is the
+        // height's reference (fused, not stuck): the frame's zero is its reference, and a fix's
+        // vertical error (metres) would put the helicopter under the ground.
+        let a = &self.aiding;
+        let baro = self
+            .history
+            .iter()
+            .flat_map(|node| node.aids.iter())
+            .filter_map(|(aid, _, _)| match aid.aid {
+                Aid::Baro(alt_m) if alt_m.is_finite() => Some(alt_m),
+                _ => None,
+            })
+            .last();
+        if let (Some(alt_m), Some(reference), true) =
+            (baro, a.baro_reference_m, a.baro_fused && !a.baro_stuck)
+        {
+            pos.z = -(alt_m - reference);
+            p[(s::Z, s::Z)] = cfg.baro_sigma_m.powi(2);
+        }
+        for i in s::U..s::U + 3 {
+            p[(i, i)] += sv * sv;
+        }
+        let mut x = State23::default();
+        x.set_quaternion(tilt);
+        // The heading's error: the alignment's, the reference's, and the tilt's error carried into
+        // it by the field's inclination (the field's horizontal part is measured in the frame of
+        // a tilt known to the tilt's σ: tan(inclination) × the tilt's error, up to 5 × it).
+        let tilt_sigma_rad = 2.0 * cfg.p0_sigma[s::Q1];
+        let tan_inclination = (reference.z / reference.xy().norm()).abs().min(5.0);
+        let sigma = ALIGN_SIGMA_RAD
+            .hypot(
+                self.heading
+                    .site_field
+                    .map_or(0.0, |field| field.declination_sigma_rad),
+            )
+            .hypot(tilt_sigma_rad * tan_inclination);
+        rotate_heading(&mut x, &mut p, delta, sigma);
+        x.set_position(pos);
+        x.set_velocity_body(x.quaternion().inverse() * vel);
+        x.set_rates(w);
+        bound_diagonal(&mut p, &self.aiding.p_min, &self.aiding.p_max);
+        if !(all_finite(x.0.as_slice()) && all_finite(p.as_slice())) {
+            return false;
+        }
+        self.est.x = x;
+        self.est.p.set(&p);
+        self.history.clear();
+        self.lin.clear();
+        self.push_node(t_s, controls, on_ground, imu);
+        self.aid_watch.restart(t_s);
+        self.p_diagonal = (p.diagonal(), t_s);
+        true
     }
 
     /// Attitude from the accelerometer (gravity), the heading 0 until it is aligned on the site's
@@ -915,6 +1174,10 @@ impl Filter {
                     Aid::Gps { .. } => Source::GpsPos,
                 };
                 self.stats[source.index()].too_old += 1;
+                self.aid_watch.refused(source, t);
+                if source == Source::GpsPos {
+                    self.aid_watch.refused(Source::GpsVel, t);
+                }
                 continue;
             };
             if let Aid::Baro(alt_m) = aid.aid {
@@ -1014,6 +1277,10 @@ impl Filter {
         t: f64,
         k: usize,
     ) {
+        // Not from a stale estimate (waiting for its re-initialisation after a frame gap).
+        if self.reinit_pending == Some(ReinitReason::FrameGap) {
+            return;
+        }
         let a = &mut self.aiding;
         let accurate = p_acc_m <= a.cfg.gps_max_p_acc_m; // false for NaN
         if !a.baro_fused || a.baro_stuck || !fix_ok || !accurate {
@@ -1078,6 +1345,12 @@ impl Filter {
                 t = aid.t_s;
                 let new = self.aiding.fuse_aid(&mut self.est, &aid.aid, repeats);
                 self.record(&old, &new);
+                for (source, outcome) in new.iter().flatten() {
+                    match outcome {
+                        Outcome::Fused { .. } => self.aid_watch.fused(*source, aid.t_s),
+                        _ => self.aid_watch.refused(*source, aid.t_s),
+                    }
+                }
                 self.history[i].aids[j].1 = new;
             }
             if i < last {
@@ -1119,6 +1392,7 @@ impl Filter {
             self.initialize(t_s, &sample, &[], false);
             self.push_node(t_s, Controls::default(), false, Some(sample));
         }
+        self.aid_watch.restart(t_s);
     }
 }
 
@@ -1179,6 +1453,8 @@ impl EkfConfig {
             }],
             imu_rate_hz: 75.0,
             init_samples: 38,
+            max_aid_silence_s: 1.5,
+            reinit_after_unhealthy_s: 3.0,
         }
     }
 }

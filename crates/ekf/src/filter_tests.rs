@@ -919,3 +919,232 @@ fn after_an_episode_a_different_read_out_is_fused_again() {
     assert!(!f.filter.baro_stuck());
     assert_eq!(fused(&f.filter), before + 1);
 }
+
+/// A helicopter holding still in the air for the recovery tests: the kinematic filter (its IMU
+/// input is then exactly a hover: gravity, no rotation), a configured field, the magnetometer in
+/// every frame, the barometer in every fourth, a fix at 4 Hz 0.2 s late.
+struct StillInTheAir {
+    filter: Filter,
+    t: f64,
+    k: u64,
+    field: Vector3<f64>,
+    frame: LocalNed,
+}
+
+impl StillInTheAir {
+    const FIELD: [f64; 3] = [2.1e-5, -0.4e-5, 4.2e-5];
+
+    fn new(cfg: EkfConfig) -> Self {
+        let field = Vector3::from(Self::FIELD);
+        Self {
+            filter: Filter::new(EkfConfig {
+                mag_reference: MagReference::Fixed(field),
+                ..cfg
+            }),
+            t: 0.0,
+            k: 0,
+            field,
+            frame: LocalNed::new(origin_ecef()),
+        }
+    }
+
+    /// One frame with the helicopter at `pos_ned` (the take-off frame) facing `yaw_rad`; the aids
+    /// only when `aided`.
+    fn frame(&mut self, pos_ned: Vector3<f64>, yaw_rad: f64) {
+        let g = Parameters::paper_airframe().g;
+        let q = UnitQuaternion::from_euler_angles(0.01, -0.02, yaw_rad);
+        // A gyro's noise, mean zero (a gyro that repeats itself exactly is declared stuck).
+        let w = if self.k % 2 == 0 { 1e-5 } else { -1e-5 };
+        let imu = ImuSample {
+            f_b_mps2: q.inverse() * Vector3::new(0.0, 0.0, -g),
+            omega_b_radps: Vector3::repeat(w),
+        };
+        let t = self.t;
+        let mut aids = vec![TimedAid {
+            t_s: t - 0.002,
+            aid: Aid::Mag(q.inverse() * self.field),
+        }];
+        if self.k % 4 == 0 {
+            aids.push(TimedAid {
+                t_s: t - 0.01,
+                aid: Aid::Baro(100.0 - pos_ned.z),
+            });
+        }
+        if self.k % 19 == 0 {
+            aids.push(TimedAid {
+                t_s: t - 0.2,
+                aid: Aid::Gps {
+                    ecef_m: self.frame.to_ecef(pos_ned),
+                    ecef_vel_mps: Vector3::zeros(),
+                    p_acc_m: 2.0,
+                    s_acc_mps: 0.2,
+                    fix_ok: true,
+                    time: None,
+                },
+            });
+        }
+        self.filter
+            .step(t, Controls::default(), false, Some(imu), &aids);
+        self.t += DT;
+        self.k += 1;
+    }
+
+    /// The estimate's position in the take-off frame, and its heading error, rad.
+    fn errors(&self, pos_ned: Vector3<f64>, yaw_rad: f64) -> (f64, f64) {
+        let f = &self.filter;
+        let ecef = f.gps_frame().expect("a fix").to_ecef(f.state().position());
+        // Vertically the frame's zero is the barometer's reference (the start's height).
+        let mut p = self.frame.position(ecef);
+        p.z = f.state().position().z;
+        let (_, _, yaw) = f.state().quaternion().euler_angles();
+        (
+            (p - pos_ned).norm(),
+            crate::heading::wrap(yaw - yaw_rad).abs(),
+        )
+    }
+}
+
+/// Issue 12, finding 2: frames missing for 5 s (a link outage) while the helicopter moved 50 m and
+/// turned 50°. Before, the filter predicted across the gap in one step and carried on from there:
+/// the fixes 50 m away and the magnetometer 50° off were gated, and it said it was healthy. Now
+/// the estimate is stale (unhealthy) from the first frame after the gap, and the first fix once
+/// 0.4 s of magnetometer samples are in the history re-initialises it: position from the fix,
+/// height from the barometer, tilt from the accelerometer, heading from the magnetometer.
+#[test]
+fn after_a_frame_gap_longer_than_the_history_the_filter_re_initialises_from_the_aids() {
+    let mut air = StillInTheAir::new(EkfConfig::paper_defaults(ProcessModel::Kinematic));
+    let (before, yaw_before) = (Vector3::new(0.0, 0.0, 0.0), 0.3);
+    for _ in 0..(10.0 / DT) as usize {
+        air.frame(before, yaw_before);
+    }
+    assert!(air.filter.healthy());
+    let (e_pos, e_yaw) = air.errors(before, yaw_before);
+    assert!(e_pos < 0.5 && e_yaw < 0.02, "{e_pos} m, {e_yaw} rad");
+    assert_eq!(air.filter.reinit_stats(), &ReinitStats::default());
+    // 5 s without a frame; meanwhile the helicopter flew 50 m and turned 50°, and climbed 4 m.
+    air.t += 5.0;
+    let (after, yaw_after) = (Vector3::new(40.0, -30.0, -4.0), 0.3 + 50f64.to_radians());
+    air.frame(after, yaw_after);
+    assert_eq!(air.filter.reinit_pending(), Some(ReinitReason::FrameGap));
+    assert!(!air.filter.healthy(), "stale after the gap");
+    assert_eq!(air.filter.reinit_stats().frame_gaps, 1);
+    let back = (0..(2.0 / DT) as usize).find(|_| {
+        air.frame(after, yaw_after);
+        air.filter.healthy()
+    });
+    let back_s = back.expect("healthy again within 2 s") as f64 * DT;
+    let st = *air.filter.reinit_stats();
+    assert_eq!((st.after_gap, st.after_unhealthy), (1, 0), "{st:?}");
+    assert!(back_s < 1.0, "{back_s} s");
+    let (e_pos, e_yaw) = air.errors(after, yaw_after);
+    assert!(
+        e_pos < 3.0 && e_yaw < 3f64.to_radians(),
+        "{e_pos} m, {e_yaw} rad"
+    );
+    // And it stays healthy and converges.
+    for _ in 0..(5.0 / DT) as usize {
+        air.frame(after, yaw_after);
+        assert!(air.filter.healthy());
+    }
+    let (e_pos, e_yaw) = air.errors(after, yaw_after);
+    assert!(e_pos < 1.0 && e_yaw < 0.02, "{e_pos} m, {e_yaw} rad");
+    assert_eq!(air.filter.reinit_stats().total(), 1);
+}
+
+/// `healthy` must not lie (issue 12): an estimate that has wandered 300 m off while believing
+/// itself within a metre gates every fix. Before, it stayed healthy for as long as its
+/// covariance looked small. Now it is unhealthy once the fixes have all been refused for
+/// `max_aid_silence_s` (1.5 s), and re-initialised from a fix once it has been unhealthy for
+/// `reinit_after_unhealthy_s` (3 s) with the fixes still arriving.
+#[test]
+fn an_estimate_whose_fixes_are_all_gated_is_unhealthy_then_re_initialised() {
+    let cfg = EkfConfig::paper_defaults(ProcessModel::Kinematic);
+    let (silence_s, reinit_s) = (cfg.max_aid_silence_s, cfg.reinit_after_unhealthy_s);
+    let mut air = StillInTheAir::new(cfg);
+    let (here, yaw) = (Vector3::new(0.0, 0.0, 0.0), -2.0);
+    for _ in 0..(10.0 / DT) as usize {
+        air.frame(here, yaw);
+    }
+    assert!(air.filter.healthy());
+    // Diverged, confidently (the history with it: a replay starts from there).
+    let off = Vector3::new(300.0, 0.0, 0.0);
+    let f = &mut air.filter;
+    f.est.x.set_position(f.est.x.position() + off);
+    for k in 0..f.history.len() {
+        let node = &mut f.history[k];
+        node.x.set_position(node.x.position() + off);
+    }
+    let t0 = air.t;
+    let mut unhealthy_at = None;
+    while air.filter.reinit_stats().total() == 0 && air.t < t0 + 10.0 {
+        air.frame(here, yaw);
+        if !air.filter.healthy() && unhealthy_at.is_none() {
+            unhealthy_at = Some(air.t - t0);
+            assert_eq!(
+                air.filter.aid_complaint(),
+                Some(AidComplaint::Refused(Source::GpsPos))
+            );
+        }
+    }
+    let unhealthy_at = unhealthy_at.expect("unhealthy");
+    // The first fix was filed 0–0.25 s after the jump, 0.2 s old; the silence counts in the
+    // fixes' own times.
+    assert!(
+        (silence_s..silence_s + 0.7).contains(&unhealthy_at),
+        "{unhealthy_at} s"
+    );
+    let st = *air.filter.reinit_stats();
+    assert_eq!((st.after_gap, st.after_unhealthy), (0, 1), "{st:?}");
+    let reinit_at = st.last.expect("re-initialised").0 - t0;
+    assert!(
+        (unhealthy_at + reinit_s..unhealthy_at + reinit_s + 0.3).contains(&reinit_at),
+        "unhealthy at {unhealthy_at} s, re-initialised at {reinit_at} s"
+    );
+    assert!(air.filter.healthy());
+    let (e_pos, e_yaw) = air.errors(here, yaw);
+    assert!(
+        e_pos < 3.0 && e_yaw < 3f64.to_radians(),
+        "{e_pos} m, {e_yaw} rad"
+    );
+}
+
+/// A covariance that stands still is not a running filter: every variance pinned at a bound that
+/// is both its floor and its ceiling (as 1e200 of process noise, clamped at the ceiling, would)
+/// leaves the diagonal identical step after step; after `max_aid_silence_s` of it the filter says
+/// it is not fit.
+#[test]
+fn a_covariance_that_stands_still_is_unhealthy() {
+    let cfg = EkfConfig::paper_defaults(ProcessModel::Helicopter);
+    let pinned = EkfConfig {
+        p_min_sigma: cfg.p0_sigma,
+        p_max_sigma: cfg.p0_sigma,
+        ..cfg.clone()
+    };
+    let field = Vector3::from(StillInTheAir::FIELD);
+    let mut filter = Filter::new(EkfConfig {
+        mag_reference: MagReference::Fixed(field),
+        ..pinned
+    });
+    let mut moving = Filter::new(EkfConfig {
+        mag_reference: MagReference::Fixed(field),
+        ..cfg
+    });
+    let mut healthy = Vec::new();
+    for k in 0..(5.0 / DT) as usize {
+        let t = k as f64 * DT;
+        let mag = TimedAid {
+            t_s: t - 0.002,
+            aid: Aid::Mag(field),
+        };
+        for f in [&mut filter, &mut moving] {
+            f.step(t, Controls::default(), true, Some(resting_imu()), &[mag]);
+        }
+        if moving.initialized() {
+            healthy.push((filter.covariance_moves(), moving.covariance_moves()));
+        }
+    }
+    assert!(healthy.iter().all(|(_, m)| *m), "the ordinary one moves");
+    let still_from = healthy.iter().position(|(p, _)| !p).expect("stands still");
+    assert!(!filter.healthy());
+    assert!(healthy[still_from..].iter().all(|(p, _)| !p));
+}

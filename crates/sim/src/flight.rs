@@ -312,7 +312,7 @@ pub fn fly(
     let mut sensors = Sensors::new(setup.sensors.clone(), opts.seed);
     let pilot = match (opts.gap, setup.hover_point) {
         (Some(gap), Some(_)) => crate::scenario::safety_pilot(
-            setup.world.heading_rad,
+            settings.control.map_or(0.0, |c| c.hover_point.yaw_rad),
             &setup.airframe.nominal,
             gap.at_s,
         ),

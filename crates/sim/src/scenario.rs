@@ -261,9 +261,9 @@ fn trim_widths(airframe: &Parameters, mode_us: u16) -> [u16; 6] {
 /// The safety pilot of an autonomous flight with a frame gap ([`crate::flight::FrameGap`]): the
 /// hover scenario's sticks (trim, collective down; the mode switch at manual until [`ENGAGE_S`],
 /// then at autonomous) until `from_s`, the gap's start, so that the flight is the scenario's until
-/// then; from `from_s` on the sticks of a skilled pilot holding the hover point (3 m above the
-/// take-off point, facing the heading on the skids) on the true state, the mode switch at
-/// autonomous. The MCU passes those sticks to the servos only while it is in failsafe (no command
+/// then; from `from_s` on the sticks of a skilled pilot holding the helicopter where it was at
+/// `from_s` (where he caught it), facing `yaw_rad` (the daemon's hover heading), on the true
+/// state, the mode switch at autonomous. The MCU passes those sticks to the servos only while it is in failsafe (no command
 /// from the daemon, or the daemon asking for it): the helicopter stays where the daemon can take
 /// it back. `None` if the airframe's hover controller cannot be designed.
 pub fn safety_pilot(
@@ -279,6 +279,7 @@ pub fn safety_pilot(
         },
         holding,
         from_s,
+        caught: false,
     }))
 }
 
@@ -286,6 +287,8 @@ struct SafetyPilot {
     before: ConstantPilot,
     holding: SkilledPilot,
     from_s: f64,
+    /// The hold point is set (at the first call from `from_s` on).
+    caught: bool,
 }
 
 impl Pilot for SafetyPilot {
@@ -293,13 +296,18 @@ impl Pilot for SafetyPilot {
         if t_s < self.from_s.max(ENGAGE_S) {
             return self.before.widths_us(t_s, truth);
         }
+        if !self.caught {
+            self.caught = true;
+            let (target, _, _) = (self.holding.path)(t_s);
+            self.holding.offset_ned = truth.position_ned() - self.holding.heading * target;
+        }
         let mut w = self.holding.widths_us(t_s, truth);
         w[5] = MODE_AUTONOMOUS_US;
         w
     }
 }
 
-/// The hover scenario's point, held from the hand-over on.
+/// The safety pilot's path: the hover point (moved to where he caught the helicopter).
 fn hover_path(_t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
     (Vector3::new(0.0, 0.0, -3.0), Vector3::zeros(), false)
 }
@@ -391,6 +399,8 @@ pub struct SkilledPilot {
     path: Path,
     /// The path's frame (north = the heading on the skids) to NED.
     heading: nalgebra::Rotation3<f64>,
+    /// Added to the path's target, NED (the safety pilot's: where he caught the helicopter).
+    offset_ned: Vector3<f64>,
     last_t_s: Option<f64>,
     last: [u16; 6],
 }
@@ -422,6 +432,7 @@ impl SkilledPilot {
             hover,
             path,
             heading: nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), heading_rad),
+            offset_ned: Vector3::zeros(),
             last_t_s: None,
             last: trim_widths(airframe, MODE_MANUAL_US),
         })
@@ -433,7 +444,10 @@ impl Pilot for SkilledPilot {
         let dt = self.last_t_s.map_or(0.02, |last| (t_s - last).max(1e-3));
         self.last_t_s = Some(t_s);
         let (target, target_vel, idle) = (self.path)(t_s);
-        let (target, target_vel) = (self.heading * target, self.heading * target_vel);
+        let (target, target_vel) = (
+            self.heading * target + self.offset_ned,
+            self.heading * target_vel,
+        );
         // The controller holds its hover point: show it the state relative to the moving target.
         let mut x: State23 = *truth.state();
         let rel = truth.position_ned() - target + self.hover;
