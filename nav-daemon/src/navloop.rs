@@ -244,6 +244,7 @@ pub fn estimate_csv_header() -> String {
             "sigma_att_e_deg",
             "sigma_att_d_deg",
             "heading_known",
+            "reinits",
         ]
         .map(String::from),
     );
@@ -283,6 +284,7 @@ pub fn estimate_csv_row(nav: &NavLoop, outcome: &FrameOutcome) -> String {
     );
     cells.extend(sig.attitude_rad.iter().map(|v| f(v.to_degrees())));
     cells.push(u8::from(nav.filter.heading_known()).to_string());
+    cells.push(nav.filter.reinit_stats().total().to_string());
     cells.join(",")
 }
 

@@ -147,6 +147,8 @@ pub struct FlightResult {
     pub heading: heli_ekf::filter::HeadingStatus,
     /// What the filter did about a stuck barometer (its own detector: `heli_ekf::baro_watch`).
     pub baro_stuck: heli_ekf::filter::BaroStuckStats,
+    /// What the filter did to recover (frame gaps, re-initialisations: `heli_ekf::recovery`).
+    pub reinit: heli_ekf::filter::ReinitStats,
 }
 
 /// Why a flight failed.
@@ -590,6 +592,7 @@ pub fn fly(
         filter_stats,
         measure_stats: nav.measure().stats(),
         baro_stuck: *nav.filter().baro_stuck_stats(),
+        reinit: *nav.filter().reinit_stats(),
         frames_sent: vm.frames_sent(),
         frames_decoded: u64::from(decoder.stats().frames),
         crc_errors: decoder.stats().crc_errors,

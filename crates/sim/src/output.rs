@@ -139,6 +139,11 @@ pub fn finish(
         "filter_baro_stuck".into(),
         json!({ "episodes": b.episodes, "excluded": b.excluded, "taken_back": b.taken_back, "beyond_history": b.beyond_history, "last_run_start_s": b.last_run_start_s, "last_declared_s": b.last_declared_s }),
     );
+    let r = &result.reinit;
+    extra.insert(
+        "filter_reinit".into(),
+        json!({ "frame_gaps": r.frame_gaps, "after_gap": r.after_gap, "after_unhealthy": r.after_unhealthy, "last_s": r.last.map(|(t, _)| t), "last_reason": r.last.map(|(_, why)| why.name()) }),
+    );
     extra.insert(
         "latency_ms".into(),
         json!({ "p50": number(percentile(lat, 0.5)), "p99": number(percentile(lat, 0.99)) }),
@@ -190,6 +195,17 @@ pub fn finish(
         match (b.last_run_start_s, b.last_declared_s) {
             (Some(a), Some(d)) => format!(", last: frozen from {a:.2} s, declared at {d:.2} s"),
             _ => String::new(),
+        }
+    ));
+    let r = &result.reinit;
+    table.push_str(&format!(
+        "\nfilter re-initialised: {} after a frame gap ({} gaps longer than the history), {} after being unhealthy too long{}",
+        r.after_gap,
+        r.frame_gaps,
+        r.after_unhealthy,
+        match r.last {
+            Some((t, why)) => format!(", last at {t:.2} s ({})", why.name()),
+            None => String::new(),
         }
     ));
     table.push_str(&format!(
