@@ -785,7 +785,7 @@ impl Filter {
             }
             _ => false,
         };
-        let Some(fix) = aids.iter().filter(usable).last() else {
+        let Some(fix) = aids.iter().rfind(usable) else {
             return;
         };
         // Fixes are flowing: the previous usable one came within the aids' silence.
@@ -881,7 +881,7 @@ impl Filter {
                 Aid::Baro(alt_m) if alt_m.is_finite() => Some(alt_m),
                 _ => None,
             })
-            .last();
+            .next_back();
         if let (Some(alt_m), Some(reference), true) =
             (baro, a.baro_reference_m, a.baro_fused && !a.baro_stuck)
         {

@@ -954,7 +954,11 @@ impl StillInTheAir {
         let g = Parameters::paper_airframe().g;
         let q = UnitQuaternion::from_euler_angles(0.01, -0.02, yaw_rad);
         // A gyro's noise, mean zero (a gyro that repeats itself exactly is declared stuck).
-        let w = if self.k % 2 == 0 { 1e-5 } else { -1e-5 };
+        let w = if self.k.is_multiple_of(2) {
+            1e-5
+        } else {
+            -1e-5
+        };
         let imu = ImuSample {
             f_b_mps2: q.inverse() * Vector3::new(0.0, 0.0, -g),
             omega_b_radps: Vector3::repeat(w),
@@ -964,13 +968,13 @@ impl StillInTheAir {
             t_s: t - 0.002,
             aid: Aid::Mag(q.inverse() * self.field),
         }];
-        if self.k % 4 == 0 {
+        if self.k.is_multiple_of(4) {
             aids.push(TimedAid {
                 t_s: t - 0.01,
                 aid: Aid::Baro(100.0 - pos_ned.z),
             });
         }
-        if self.k % 19 == 0 {
+        if self.k.is_multiple_of(19) {
             aids.push(TimedAid {
                 t_s: t - 0.2,
                 aid: Aid::Gps {
