@@ -342,8 +342,8 @@ pub struct Filter {
     p_diagonal: (Vector, f64),
     /// Why the estimate waits for a re-initialisation, if it does.
     reinit_pending: Option<ReinitReason>,
-    /// Since when the estimate has been unhealthy, having been healthy (`None`: healthy, or never
-    /// healthy yet).
+    /// Since when the estimate has been unhealthy with the aids refused or the covariance still,
+    /// having been healthy (`None`: not so, or never healthy yet).
     unhealthy_since_s: Option<f64>,
     /// The estimate has been healthy since the last (re-)initialisation.
     been_healthy: bool,
@@ -600,6 +600,13 @@ impl Filter {
             .complaint(now, self.aiding.cfg.max_aid_silence_s)
     }
 
+    /// Whether the aids contradict the estimate (an aid's samples all refused for longer than
+    /// `max_aid_silence_s`) or its covariance stands still: what a re-initialisation from the aids
+    /// can cure ([`crate::recovery`]).
+    pub fn contradicted(&self) -> bool {
+        matches!(self.aid_complaint(), Some(AidComplaint::Refused(_))) || !self.covariance_moves()
+    }
+
     /// Whether the covariance's diagonal changed within the last `max_aid_silence_s`.
     pub fn covariance_moves(&self) -> bool {
         let (_, moved_s) = self.p_diagonal;
@@ -758,6 +765,10 @@ impl Filter {
             if self.reinit_pending == Some(ReinitReason::Unhealthy) {
                 self.reinit_pending = None;
             }
+        } else if !self.contradicted() {
+            // Unfit for what the aids cannot tell (their absence, a dead gyro, an honest large
+            // σ): a re-initialisation from them would know no more.
+            self.unhealthy_since_s = None;
         } else if self.been_healthy {
             let since = *self.unhealthy_since_s.get_or_insert(t_s);
             if t_s - since > self.aiding.cfg.reinit_after_unhealthy_s

@@ -22,11 +22,16 @@
 //! * **a frame gap longer than the history** (`history_s`): the estimate is not propagated across
 //!   it (one prediction step over seconds of a helicopter the servos of which the pilot held is
 //!   fiction) but marked stale, unhealthy, until re-initialised;
-//! * **an estimate unhealthy for longer than `reinit_after_unhealthy_s`** (once healthy) while GPS
-//!   fixes keep arriving (the previous usable fix less than `max_aid_silence_s` before this one):
-//!   the aids are there and the estimate still does not fit them. An estimate unfit because the
-//!   aids are missing (the 0.1 Hz GPS) is not thrown away: a re-initialisation from the next fix
-//!   would know no more than fusing it does.
+//! * **an estimate unhealthy for longer than `reinit_after_unhealthy_s`** (once healthy) *because
+//!   the aids contradict it* — an aid's samples all refused, or the covariance standing still
+//!   ([`crate::filter::Filter::contradicted`]) — while GPS fixes keep arriving (the previous usable
+//!   fix less than `max_aid_silence_s` before this one): the aids are there and the estimate does
+//!   not fit them. An estimate unfit for what the aids cannot cure is not thrown away: missing aids
+//!   (the 0.1 Hz GPS: a re-initialisation from the next fix would know no more than fusing it),
+//!   dead gyros, an honestly large σ. (With every unhealthy second counted, the dead gyros of
+//!   seed 8's `gyro-failure` flight re-initialised it 24 times in 90 s, each time resetting the
+//!   attitude the model carried to the accelerometer's: roll 0.66° and yaw 3.6° RMS instead of
+//!   0.55° and 3.0°, and the health flag flickering with each fresh covariance.)
 //!
 //! The re-initialisation happens at a usable GPS fix (3D, gpsFixOK, pAcc within
 //! `gps_max_p_acc_m`) once the history holds [`REINIT_MIN_IMU_SAMPLES`] IMU samples and
@@ -63,7 +68,8 @@ pub const REINIT_MIN_IMU_SAMPLES: usize = 15;
 pub enum ReinitReason {
     /// Frames stopped for longer than the history.
     FrameGap,
-    /// The estimate stayed unhealthy for longer than `reinit_after_unhealthy_s` with fixes arriving.
+    /// The estimate stayed unhealthy, its aids refused (or its covariance still), for longer than
+    /// `reinit_after_unhealthy_s` with fixes arriving.
     Unhealthy,
 }
 
