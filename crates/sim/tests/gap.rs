@@ -3,9 +3,12 @@
 //! several phases of flight, on several seeds (each draws its world, airframe and heading).
 //!
 //! Before, a gap longer than the filter's history left the estimate finite but diverged and the
-//! filter never re-initialised it: after a 5 s gap in seed 1's hover the daemon asked for failsafe
-//! to the end of the flight. Now the estimate is stale from the first frame after the gap and
-//! re-initialised from the aids at the first usable fix (`heli_ekf::recovery`).
+//! filter never re-initialised it. Measured on the old filter with this test's hover flights: after
+//! a 5 s gap seed 1's daemon asked for failsafe to the end, and said on the way that it was healthy
+//! with its heading 86° off (21 σ); after 30 s seed 8's asked for failsafe to the end and seed 3's
+//! for 19 frames more than 2 s after the return; after 5 s seeds 4, 7 and 8 said they were healthy
+//! 12-28° off. Now the estimate is stale from the first frame after the gap and re-initialised
+//! from the aids at the first usable fix (`heli_ekf::recovery`).
 //!
 //! Asserted, per flight:
 //! * **hover** (the daemon flies; while the MCU is in failsafe a safety pilot holds the helicopter
@@ -18,7 +21,9 @@
 //! * **forward flight** (a pilot flies) in the acceleration to 8 m/s, and **the landing** of the
 //!   take-off-and-landing flight, 4 seeds each: the filter healthy within 2 s of the frames'
 //!   return and from then on to the end, its position within 8 m and its heading within 5° of
-//!   the truth.
+//!   the truth;
+//! * in every flight, `healthy` does not lie: in each healthy row from the frames' return on, the
+//!   heading error is inside 3σ of the filter's own heading σ (measured: ≤ 0.93 σ).
 //!
 //! The recovery times are printed (`--nocapture`); `docs/simulation.md` has them.
 
@@ -48,6 +53,8 @@ struct Recovery {
     /// Worst horizontal position and heading error from `BACK_WITHIN_S` after the return on.
     position_error_m: f64,
     heading_error_deg: f64,
+    /// Worst heading error over the filter's heading σ in the healthy rows from the return on.
+    healthy_heading_sigmas: f64,
     reinits: u64,
 }
 
@@ -94,6 +101,7 @@ fn fly_gap(scenario: Scenario, seed: u64, at_s: f64, gap_s: f64, after_s: f64) -
         col(&eh, "yaw_deg"),
     );
     let (healthy, cmd) = (col(&eh, "healthy"), col(&eh, "cmd_mode"));
+    let sigma_heading = col(&eh, "sigma_att_d_deg");
     let back_s = at_s + gap_s;
     let end_s = duration_s - 5.0;
     let mut r = Recovery {
@@ -105,6 +113,7 @@ fn fly_gap(scenario: Scenario, seed: u64, at_s: f64, gap_s: f64, after_s: f64) -
         end_truth_m: (0.0, 0.0),
         position_error_m: 0.0,
         heading_error_deg: 0.0,
+        healthy_heading_sigmas: 0.0,
         reinits: result.reinit.total(),
     };
     let from_hover =
@@ -116,6 +125,11 @@ fn fly_gap(scenario: Scenario, seed: u64, at_s: f64, gap_s: f64, after_s: f64) -
         }
         let is_healthy = e[healthy] == "1";
         let autonomous = e[cmd] == "autonomous";
+        let dyaw = (num(e, eyaw) - num(tr, yaw) + 540.0).rem_euclid(360.0) - 180.0;
+        if is_healthy {
+            let n = dyaw.abs() / num(e, sigma_heading);
+            r.healthy_heading_sigmas = r.healthy_heading_sigmas.max(n);
+        }
         if is_healthy && r.healthy_after_s.is_none() {
             r.healthy_after_s = Some(now - back_s);
         }
@@ -127,7 +141,6 @@ fn fly_gap(scenario: Scenario, seed: u64, at_s: f64, gap_s: f64, after_s: f64) -
             r.not_autonomous_rows += usize::from(!autonomous);
             let err = (num(e, ex) - num(tr, x)).hypot(num(e, ey) - num(tr, y));
             r.position_error_m = r.position_error_m.max(err);
-            let dyaw = (num(e, eyaw) - num(tr, yaw) + 540.0).rem_euclid(360.0) - 180.0;
             r.heading_error_deg = r.heading_error_deg.max(dyaw.abs());
         }
         if now >= end_s {
@@ -142,7 +155,7 @@ fn fly_gap(scenario: Scenario, seed: u64, at_s: f64, gap_s: f64, after_s: f64) -
 
 fn report(what: &str, seed: u64, gap_s: f64, r: &Recovery) {
     println!(
-        "{what} seed {seed} gap {gap_s:4} s: healthy after {:?} s, autonomous after {:?} s, re-initialisations {}, end: estimate {:.2}/{:.2} m, truth {:.2}/{:.2} m from the hover point; errors after {BACK_WITHIN_S} s: {:.2} m, {:.1}°",
+        "{what} seed {seed} gap {gap_s:4} s: healthy after {:?} s, autonomous after {:?} s, re-initialisations {}, end: estimate {:.2}/{:.2} m, truth {:.2}/{:.2} m from the hover point; errors after {BACK_WITHIN_S} s: {:.2} m, {:.1}°; heading error while healthy ≤ {:.2} σ",
         r.healthy_after_s,
         r.autonomous_after_s,
         r.reinits,
@@ -152,6 +165,18 @@ fn report(what: &str, seed: u64, gap_s: f64, r: &Recovery) {
         r.end_truth_m.1,
         r.position_error_m,
         r.heading_error_deg,
+        r.healthy_heading_sigmas,
+    );
+}
+
+/// `healthy` must not lie: from the frames' return on, a healthy row's heading error is inside 3σ
+/// of the filter's own heading σ. (Before the recovery, seed 1's hover after a 5 s gap said it was
+/// healthy 86° off, 21 σ.)
+fn assert_honest(what: &str, r: &Recovery) {
+    assert!(
+        r.healthy_heading_sigmas <= 3.0,
+        "{what}: healthy with a heading error of {:.1} σ",
+        r.healthy_heading_sigmas
     );
 }
 
@@ -163,6 +188,7 @@ fn after_a_gap_the_hover_is_autonomous_again_within_2_s() {
             let r = fly_gap(Scenario::Hover, seed, 20.0, gap_s, 12.0);
             report("hover", seed, gap_s, &r);
             let what = format!("hover seed {seed}, gap {gap_s} s");
+            assert_honest(&what, &r);
             let back = r.autonomous_after_s.expect("autonomous again");
             assert!(back <= BACK_WITHIN_S, "{what}: autonomous after {back} s");
             assert_eq!(
@@ -192,6 +218,7 @@ fn check_piloted(scenario: Scenario, at_s: f64, seeds: std::ops::RangeInclusive<
             let r = fly_gap(scenario, seed, at_s, gap_s, 8.0);
             report(scenario.name(), seed, gap_s, &r);
             let what = format!("{} seed {seed}, gap {gap_s} s at {at_s} s", scenario.name());
+            assert_honest(&what, &r);
             let back = r.healthy_after_s.expect("healthy again");
             assert!(back <= BACK_WITHIN_S, "{what}: healthy after {back} s");
             assert_eq!(r.unhealthy_rows, 0, "{what}: unhealthy after its return");
