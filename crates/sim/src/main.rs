@@ -64,7 +64,8 @@ enum Command {
         airframe: Option<PathBuf>,
         /// Lose every frame on its way to the daemon from this simulated time on, s (a link
         /// outage or a stalled daemon; with --gap-s). The hover then flies with a safety pilot
-        /// holding the hover point while the MCU is in failsafe.
+        /// who, from the gap on, holds the helicopter where he caught it while the MCU is in
+        /// failsafe.
         #[arg(long, requires = "gap_s")]
         gap_at_s: Option<f64>,
         /// The gap's length, s (with --gap-at-s).
