@@ -920,6 +920,12 @@ impl Filter {
         x.set_position(pos);
         x.set_velocity_body(x.quaternion().inverse() * vel);
         x.set_rates(w);
+        if on_ground {
+            // On the gear, at rest (as the initialisation has it).
+            for i in [s::U, s::V, s::W, s::P, s::QR, s::R] {
+                p[(i, i)] = p[(i, i)].min(0.01);
+            }
+        }
         bound_diagonal(&mut p, &self.aiding.p_min, &self.aiding.p_max);
         if !(all_finite(x.0.as_slice()) && all_finite(p.as_slice())) {
             return false;
