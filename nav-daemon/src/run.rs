@@ -67,7 +67,7 @@ impl fmt::Display for RunError {
 impl std::error::Error for RunError {}
 
 /// What a run did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RunSummary {
     /// Frames decoded.
     pub frames: u64,
@@ -84,19 +84,25 @@ pub struct RunSummary {
     pub opens: u32,
     /// What the measurement layer refused (barometer out of range or stuck, frames without IMU).
     pub measure: MeasureStats,
+    /// The filter's re-initialisations (after a frame gap, after a long unhealthy spell).
+    pub reinits: heli_ekf::recovery::ReinitStats,
 }
 
 impl fmt::Display for RunSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{} frames, {} commands, {} CRC errors, {} bytes dropped, port opened {} times, {} answers dropped (backlog); {}",
+            "{} frames, {} commands, {} CRC errors, {} bytes dropped, port opened {} times, {} answers dropped (backlog); estimate re-initialised {} times ({} frame gaps, {} after a gap, {} after an unhealthy spell); {}",
             self.frames,
             self.commands,
             self.crc_errors,
             self.bytes_dropped,
             self.opens,
             self.answers_dropped,
+            self.reinits.total(),
+            self.reinits.frame_gaps,
+            self.reinits.after_gap,
+            self.reinits.after_unhealthy,
             self.measure
         )
     }
@@ -273,7 +279,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 0
             };
             log::info!(
-                "{:.1} frames/s, CRC errors {}, bytes dropped {}, answers dropped {}, gated {}, barometer out of range {} stuck {} (raw words), {} excluded by the filter{}, loop {} µs mean {} µs max, heading {}, healthy {}",
+                "{:.1} frames/s, CRC errors {}, bytes dropped {}, answers dropped {}, gated {}, barometer out of range {} stuck {} (raw words), {} excluded by the filter{}, loop {} µs mean {} µs max, heading {}, healthy {}, reinits {}",
                 window_frames as f64 / window.as_secs_f64(),
                 stats.crc_errors,
                 stats.bytes_dropped,
@@ -286,7 +292,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 mean,
                 loop_max_us,
                 heading_text(nav.filter().heading_status()),
-                nav.filter().healthy()
+                nav.filter().healthy(),
+                nav.filter().reinit_stats().total()
             );
             if let Some(r) = recorder.as_mut() {
                 let _ = r.flush();
@@ -303,6 +310,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     summary.crc_errors = decoder.stats().crc_errors;
     summary.bytes_dropped = decoder.stats().bytes_dropped;
     summary.measure = nav.measure().stats();
+    summary.reinits = *nav.filter().reinit_stats();
     if let Some(r) = recorder {
         if let (Ok(mut w), Some(p)) = (r.finish(), record_path.as_ref()) {
             w.flush().map_err(|e| RunError::Io(p.clone(), e))?;

@@ -112,6 +112,8 @@ const KEYS: &[Key] = &[
     key("gates.gps_vel", 0.5, 0.999_999_999, Linear),
     key("gates.gps_max_p_acc_m", 1.0, 1000.0, Log),
     key("estimator.history_s", 0.3, 10.0, Log),
+    key("estimator.max_aid_silence_s", 0.5, 10.0, Log),
+    key("estimator.reinit_after_unhealthy_s", 0.5, 60.0, Log),
     key("imu.rate_hz", 10.0, 1000.0, Log),
     key("control.hover_yaw_deg", -180.0, 180.0, Linear),
     key("control.max_tilt_deg", 1.0, 60.0, Linear),
