@@ -90,5 +90,9 @@ bash firmware-mcu/board/stall-check.sh 2>&1 | grep -E '^(stall-check|warning|err
 step "emulated end-to-end (QEMU 7.2 netduinoplus2): the emulator image, sensor captures, nav-daemon on a pty"
 # Builds the emulator image, nav-daemon and heli-sim (--locked) if needed; ~45 s of emulated flight.
 python3 tests/qemu/run.py
+
+step "daemon stalls under QEMU (issue 12): SIGSTOP 2, 4, 8, 30 s; no command applied more than 40 ms after its frame"
+# The same builds (no-ops but for re-linking the two images); ~75 s of emulation, ~80-100 s in all.
+python3 tests/qemu/stall.py
 echo
 echo "all tests passed"
