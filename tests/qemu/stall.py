@@ -442,7 +442,9 @@ def analyse(W, v):
         n_auto = sum(1 for f in auto_after if f.mode == 1)
         worst_lo = max((r["lo"] for r in applied), default=float("nan"))
         worst_hi = max((r["hi"] for r in applied), default=float("nan"))
-        ok = (dr is not None and len(sure) >= 1 and len(sure) <= dr <= len(sure) + len(maybe)
+        # a stale answer is certain only with the quiet (without it, it is the backlog drain's)
+        need = 1 if quiet_w and quiet_w[n][1] - quiet_w[n][0] > 0 else 0
+        ok = (dr is not None and len(sure) >= need and len(sure) <= dr <= len(sure) + len(maybe)
               and not dark_auto and back is not None and back_s <= RESUME_WITHIN
               and n_fr >= 0.95 * 75 * L)
         stale_txt = ", ".join(f"seq {r['seq']} mode {r['mode']} {1e3 * r['lo']:.0f} ms old" for r in sure[:6])
@@ -453,10 +455,12 @@ def analyse(W, v):
               f"dropped {overrun} B (pty full) + {quiet_b} B (quiet); after SIGCONT {len(win)} commands: "
               f"{len(sure)} surely stale [{stale_txt}], {len(maybe)} possibly; CommandsRejected "
               f"{r0[1] if r0 else '?'} -> {r1[1] if r1 else '?'} (+{dr}); {len(dark)} frames with no fresh "
-              f"command possible, {len(dark_auto)} autonomous; autonomous again "
+              f"command possible, {len(dark_auto)} autonomous (the surely stale commands arriving then: "
+              f"{sum(1 for r in sure if t_ff is None or r['ta'] + C_lo < t_ff)}, autonomous "
+              f"{sum(1 for r in sure if r['mode'] == 1 and (t_ff is None or r['ta'] + C_lo < t_ff))}); autonomous again "
               f"{'never' if back is None else f'{back_s:.2f} s after the quiet'} ({n_auto} of "
               f"{len(auto_after)} frames after); commands not surely stale: age <= {1e3 * worst_lo:.1f} ms "
-              f"(lower bound), <= {1e3 * worst_hi:.1f} ms (upper); asserted: >= 1 surely stale, rejected in "
+              f"(lower bound), <= {1e3 * worst_hi:.1f} ms (upper); asserted: >= {need} surely stale, rejected in "
               f"[sure, sure + possibly], no autonomous frame without a fresh command, autonomous within "
               f"{RESUME_WITHIN} s of the quiet's end, >= 95 % of 75 frames/s")
         stall_figs.append((L, len(sure), dr, worst_lo, worst_hi, overrun, quiet_b))
