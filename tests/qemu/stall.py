@@ -18,9 +18,10 @@ frame and every command, with host times, which is what the assertions use.
 Around each SIGCONT the wire is also quiet for a while (QUIET_BEFORE before it to QUIET_AFTER
 after it: QEMU's frames dropped, as in nav-daemon/tests/pty_stall.rs's last stall), so that the
 newest frame the daemon holds when it resumes is old and its answer is surely stale: the daemon
-answers only the newest frame of a backlog, and without the quiet that frame is usually fresh (2 s
-stall: the pty held the whole stall) or followed by a fresher one (longer stalls). `--quiet-after 0
---quiet-before 0` runs the plain stalls (stale answers are then rare, and not required).
+answers only the newest frame of a backlog, and without the quiet that frame may be fresh (a 2 s
+stall fits in the pty). `--quiet-after 0 --quiet-before 0` runs the plain stalls: stale answers are
+then the ones the daemon sends while it drains the backlog (measured: one every ~35 frames of it
+after 4 and 8 s, none after 2 s), and none is required.
 
 Builds like tests/qemu/run.py (whose capture, frame and scheduling helpers it imports).
 See docs/firmware.md, "The emulated stall check".
