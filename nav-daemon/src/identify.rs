@@ -207,15 +207,183 @@ pub fn report_md(id: &Identification, captures: &[PathBuf]) -> String {
     s
 }
 
-/// Runs `identify` into `out`: patch.toml, report.md. Returns the identification.
+/// A line of a plot: its legend, its colour, its points.
+type Line = (&'static str, &'static str, Vec<(f64, f64)>);
+
+/// A scatter of `points` with `lines` over it, as a self-contained SVG (axes, ticks, legend).
+fn svg_plot(title: &str, labels: (&str, &str), points: &[(f64, f64)], lines: &[Line]) -> String {
+    let (w, h, m) = (640.0, 420.0, 60.0);
+    let all = points.iter().chain(lines.iter().flat_map(|l| l.2.iter()));
+    let finite: Vec<(f64, f64)> = all
+        .copied()
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .collect();
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for (x, y) in &finite {
+        x0 = x0.min(*x);
+        x1 = x1.max(*x);
+        y0 = y0.min(*y);
+        y1 = y1.max(*y);
+    }
+    // No points, or all at one value: a unit span (NaN bounds compare false and land here too).
+    if x1.partial_cmp(&x0) != Some(std::cmp::Ordering::Greater) {
+        x0 = if x0.is_finite() { x0 } else { 0.0 };
+        x1 = x0 + 1.0;
+    }
+    if y1.partial_cmp(&y0) != Some(std::cmp::Ordering::Greater) {
+        y0 = if y0.is_finite() { y0 } else { 0.0 };
+        y1 = y0 + 1.0;
+    }
+    let px = |x: f64| m + (x - x0) / (x1 - x0) * (w - 2.0 * m);
+    let py = |y: f64| h - m - (y - y0) / (y1 - y0) * (h - 2.0 * m);
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"12\">\n\
+         <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
+         <text x=\"{}\" y=\"20\" text-anchor=\"middle\" font-size=\"14\">{title}</text>\n\
+         <rect x=\"{m}\" y=\"{m}\" width=\"{}\" height=\"{}\" fill=\"none\" stroke=\"black\"/>\n\
+         <text x=\"{}\" y=\"{}\" text-anchor=\"middle\">{}</text>\n\
+         <text x=\"15\" y=\"{}\" text-anchor=\"middle\" transform=\"rotate(-90 15 {})\">{}</text>\n",
+        w / 2.0,
+        w - 2.0 * m,
+        h - 2.0 * m,
+        w / 2.0,
+        h - 15.0,
+        labels.0,
+        h / 2.0,
+        h / 2.0,
+        labels.1
+    );
+    for k in 0..=4 {
+        let (fx, fy) = (
+            x0 + (x1 - x0) * k as f64 / 4.0,
+            y0 + (y1 - y0) * k as f64 / 4.0,
+        );
+        let _ = writeln!(
+            s,
+            "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{fx:.2}</text><text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{fy:.2}</text>",
+            px(fx),
+            h - m + 16.0,
+            m - 6.0,
+            py(fy) + 4.0
+        );
+    }
+    for (x, y) in points
+        .iter()
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+    {
+        let _ = writeln!(
+            s,
+            "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"1.5\" fill=\"#1f77b4\" fill-opacity=\"0.5\"/>",
+            px(*x),
+            py(*y)
+        );
+    }
+    for (k, (label, colour, line)) in lines.iter().enumerate() {
+        let path: Vec<String> = line
+            .iter()
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
+            .map(|(x, y)| format!("{:.1},{:.1}", px(*x), py(*y)))
+            .collect();
+        let _ = writeln!(
+            s,
+            "<polyline points=\"{}\" fill=\"none\" stroke=\"{colour}\" stroke-width=\"2\"/>\n\
+             <text x=\"{}\" y=\"{}\" fill=\"{colour}\">{label}</text>",
+            path.join(" "),
+            w - m - 230.0,
+            m + 18.0 + 16.0 * k as f64
+        );
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+/// The plots: the paper's Fig. 9 (the ground effect's share of the vertical acceleration against
+/// the height, the fitted law and the base file's over it) and the vertical acceleration measured
+/// against the fit's prediction.
+pub fn plots(id: &Identification, base: &Settings) -> Vec<(&'static str, String)> {
+    let Ok(v) = &id.vertical else {
+        return Vec::new();
+    };
+    let p = &base.ekf.params;
+    let h_max = v
+        .ground_effect_points
+        .iter()
+        .map(|q| q.0)
+        .fold(1.0, f64::max);
+    let law = |z_col: f64, col_ge: f64, z_ge: f64| -> Vec<(f64, f64)> {
+        (0..=100)
+            .map(|k| {
+                let h = h_max * k as f64 / 100.0;
+                (h, z_col * col_ge * (-h / z_ge).exp())
+            })
+            .collect()
+    };
+    let mut lines: Vec<Line> = vec![("base file's law", "#7f7f7f", law(p.z_col, p.col_ge, p.z_ge))];
+    let title = match &v.ground_effect {
+        Ok((c, z)) => {
+            lines.push((
+                "identified law",
+                "#d62728",
+                law(v.z_col.value, c.value, z.value),
+            ));
+            "Ground effect (paper Fig. 9): identified".to_owned()
+        }
+        Err(_) => "Ground effect (paper Fig. 9): not identified (see report.md)".to_owned(),
+    };
+    let lo = v
+        .measured_predicted
+        .iter()
+        .map(|q| q.0.min(q.1))
+        .fold(f64::INFINITY, f64::min);
+    let hi = v
+        .measured_predicted
+        .iter()
+        .map(|q| q.0.max(q.1))
+        .fold(f64::NEG_INFINITY, f64::max);
+    vec![
+        (
+            "ground-effect.svg",
+            svg_plot(
+                &title,
+                (
+                    "height above the gear, m",
+                    "vertical acceleration left by Eq. 8 out of ground effect, m/s²",
+                ),
+                &v.ground_effect_points,
+                &lines,
+            ),
+        ),
+        (
+            "vertical-acceleration.svg",
+            svg_plot(
+                "Vertical acceleration: measured against the identified Eq. (8)",
+                ("measured −f_z − g, m/s²", "predicted, m/s²"),
+                &v.measured_predicted
+                    .iter()
+                    .map(|(m, p)| (*m, *p))
+                    .collect::<Vec<_>>(),
+                &[("equality", "#2ca02c", vec![(lo, lo), (hi, hi)])],
+            ),
+        ),
+    ]
+}
+
+/// Runs `identify` into `out`: patch.toml, report.md and the plots. Returns the identification.
 pub fn run(captures: &[PathBuf], config: &[PathBuf], out: &Path) -> Result<Identification, String> {
     let base = settings::load_layers(config, None).map_err(|e| e.to_string())?;
     let id = identify(captures, &base).map_err(|e| e.to_string())?;
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
-    for (name, text) in [
+    let mut files = vec![
         ("patch.toml", patch_toml(&id, &base)),
         ("report.md", report_md(&id, captures)),
-    ] {
+    ];
+    files.extend(plots(&id, &base));
+    for (name, text) in files {
         let p = out.join(name);
         std::fs::write(&p, text).map_err(|e| format!("{}: {e}", p.display()))?;
     }

@@ -75,6 +75,11 @@ pub struct VerticalFit {
     pub residual_sd_mps2: f64,
     /// The rows (height m, δ_col µs in the identified sense, −f_z − g m/s²) for the plots.
     pub points: Vec<(f64, f64, f64)>,
+    /// Per row, (height m, what the first stage leaves, m/s²): the ground effect's share of the
+    /// vertical acceleration, the points of the paper's Fig. 9.
+    pub ground_effect_points: Vec<(f64, f64)>,
+    /// Per row, (measured −f_z − g, predicted by the fit), m/s².
+    pub measured_predicted: Vec<(f64, f64)>,
 }
 
 /// One regression row: means over a window.
@@ -337,7 +342,17 @@ pub fn fit(samples: &[Sample], ch: &CollectiveChannel) -> Result<VerticalFit, Re
     let z_col = Estimate::symmetric(d.z_col.0, Z95 * d.z_col.1);
     let col_s = Estimate::symmetric(d.col_s.0, Z95 * d.col_s.1);
     let ground_effect = ground_effect(&rows, &first, z_col);
+    let t = &first.theta;
+    let stage1 = |r: &Row| t[0] * r.delta + t[1] + t[2] * r.w_mps;
+    let ge = |h: f64| match &ground_effect {
+        Ok((c, z)) => z_col.value * c.value * (-h / z.value).exp(),
+        Err(_) => 0.0,
+    };
+    let ground_effect_points = rows.iter().map(|r| (r.h_m, r.y - stage1(r))).collect();
+    let measured_predicted = rows.iter().map(|r| (r.y, stage1(r) + ge(r.h_m))).collect();
     Ok(VerticalFit {
+        ground_effect_points,
+        measured_predicted,
         z_col,
         col_s,
         ground_effect,

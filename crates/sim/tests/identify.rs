@@ -44,6 +44,18 @@ fn identify_seed(seed: u64) -> Case {
     let base = nav_daemon::settings::load_layers(&[dir.join("daemon.toml")], None).expect("base");
     let id = nav_daemon::identify::identify(&[dir.join("link.cap")], &base).expect("identify");
     let _ = std::fs::remove_dir_all(&dir);
+    // The plots: Fig. 9 (points, the base file's law) and measured against predicted.
+    let plots = nav_daemon::identify::plots(&id, &base);
+    assert_eq!(plots.len(), 2, "seed {seed}");
+    for (name, svg) in &plots {
+        assert!(
+            svg.starts_with("<svg")
+                && svg.trim_end().ends_with("</svg>")
+                && svg.matches("<circle").count() > 100
+                && svg.contains("<polyline"),
+            "seed {seed}: {name}"
+        );
+    }
     let v = id.vertical.unwrap_or_else(|r| panic!("seed {seed}: {r}"));
     assert!(!v.reversed, "seed {seed}: the base's sense is the truth's");
     let mut rows = vec![
