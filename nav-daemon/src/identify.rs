@@ -12,7 +12,9 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use heli_ekf::filter::Aid;
 use heli_ekf::process::ProcessModel;
+use heli_ident::mag::{self, HardIronFit};
 use heli_ident::vertical::{self, CollectiveChannel, VerticalFit};
 use heli_ident::{Estimate, Refusal, Sample};
 use heli_protocol::{Mode, SensorFrame, StreamDecoder};
@@ -26,6 +28,8 @@ use crate::settings::{self, Settings};
 pub struct Identification {
     /// The vertical channel (Eq. 8), or why not.
     pub vertical: Result<VerticalFit, Refusal>,
+    /// The magnetometer's residual hard iron (over the base's calibration), or why not.
+    pub hard_iron: Result<HardIronFit, Refusal>,
     /// Frames read, and those flown in manual mode off the skids.
     pub frames: u64,
     /// See [`Self::frames`].
@@ -71,6 +75,10 @@ pub fn samples(capture: &PathBuf, settings: &Settings) -> Result<(Vec<Sample>, u
             rates_b_radps: imu.omega_b_radps,
             velocity_b_mps: x.velocity_body(),
             servo_us,
+            mag_b_t: input.aids.iter().find_map(|a| match a.aid {
+                Aid::Mag(m) => Some(m),
+                _ => None,
+            }),
         });
     }
     Ok((out, frames))
@@ -103,6 +111,7 @@ pub fn identify(captures: &[PathBuf], settings: &Settings) -> Result<Identificat
         .count() as u64;
     Ok(Identification {
         vertical: vertical::fit(&all, &ch),
+        hard_iron: mag::fit_hard_iron(&all),
         frames,
         frames_used,
     })
@@ -119,6 +128,29 @@ pub fn patch_toml(id: &Identification, base: &Settings) -> String {
          # --config BASE.toml --config patch.toml. Each value's 95 % interval is in its comment.\n\
          [airframe]\n",
     );
+    let mut magnetometer = String::new();
+    if let Ok(h) = &id.hard_iron {
+        // The fit is over samples the base calibrated, S·(raw − b): its offset r adds S⁻¹ r to b.
+        let cal = &base.measure.mag_calibration;
+        let r = nalgebra::Vector3::from(h.residual_ut.map(|e| e.value)) * 1e-6;
+        let s_inv = cal
+            .soft_iron
+            .try_inverse()
+            .unwrap_or_else(nalgebra::Matrix3::identity);
+        let b = (cal.hard_iron_t + s_inv * r) * 1e6;
+        let _ = writeln!(
+            magnetometer,
+            "\n[magnetometer]\nhard_iron_ut = [{:.4}, {:.4}, {:.4}]  # the base's plus the residual {}",
+            b.x,
+            b.y,
+            b.z,
+            h.residual_ut
+                .iter()
+                .map(|e| format!("[{:.3}, {:.3}] µT", e.lo, e.hi))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     if let Ok(v) = &id.vertical {
         let _ = writeln!(
             s,
@@ -151,6 +183,7 @@ pub fn patch_toml(id: &Identification, base: &Settings) -> String {
             );
         }
     }
+    s.push_str(&magnetometer);
     s
 }
 
@@ -373,6 +406,28 @@ pub fn plots(id: &Identification, base: &Settings) -> Vec<(&'static str, String)
     ]
 }
 
+/// The hard iron's section of the report.
+fn hard_iron_md(id: &Identification) -> String {
+    let mut s = String::from("\n## Magnetometer hard iron (sphere fit over the rotations)\n\n");
+    match &id.hard_iron {
+        Err(r) => {
+            let _ = writeln!(s, "Not identified: {r}.");
+        }
+        Ok(h) => {
+            s.push_str("| axis | residual over the base, µT | 95 % interval |\n|---|---:|---|\n");
+            for (axis, e) in ["x", "y", "z"].iter().zip(&h.residual_ut) {
+                let _ = writeln!(s, "| {axis} | {:.3} | {:.3} – {:.3} |", e.value, e.lo, e.hi);
+            }
+            let _ = writeln!(
+                s,
+                "\n{} samples; the field on the sphere {:.2} µT.",
+                h.samples, h.field_ut
+            );
+        }
+    }
+    s
+}
+
 /// Runs `identify` into `out`: patch.toml, report.md and the plots. Returns the identification.
 pub fn run(captures: &[PathBuf], config: &[PathBuf], out: &Path) -> Result<Identification, String> {
     let base = settings::load_layers(config, None).map_err(|e| e.to_string())?;
@@ -380,7 +435,7 @@ pub fn run(captures: &[PathBuf], config: &[PathBuf], out: &Path) -> Result<Ident
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut files = vec![
         ("patch.toml", patch_toml(&id, &base)),
-        ("report.md", report_md(&id, captures)),
+        ("report.md", report_md(&id, captures) + &hard_iron_md(&id)),
     ];
     files.extend(plots(&id, &base));
     for (name, text) in files {

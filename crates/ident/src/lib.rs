@@ -13,11 +13,12 @@
 //! [`Refusal`] that says what the flight lacks, rather than returning noise.
 //!
 //! Identified so far: the vertical channel, Eq. (8) — `Z_col`, `Col_s`, `Col_GE`, `Z_GE` and the
-//! collective's sense ([`vertical`]).
+//! collective's sense ([`vertical`]); the magnetometer's hard iron from the rotations ([`mag`]).
 
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
+pub mod mag;
 pub mod stats;
 pub mod vertical;
 
@@ -44,6 +45,8 @@ pub struct Sample {
     pub velocity_b_mps: Vector3<f64>,
     /// The widths the servos followed over the frame, µs (lat, lon, col, ped, throttle).
     pub servo_us: [f64; 5],
+    /// A new magnetometer sample in the frame, T, body axes, calibrated by the base configuration.
+    pub mag_b_t: Option<Vector3<f64>>,
 }
 
 /// A parameter's value and its 95 % interval.

@@ -561,6 +561,7 @@ mod tests {
                     // Widths around a neutral of 900 µs, in the channel's sense; the collective
                     // changes slowly against the servo's lag.
                     servo_us: [1500.0, 1500.0, 900.0 + sense * delta, 1500.0, 1800.0],
+                    mag_b_t: None,
                 });
                 t += 1.0 / 75.0;
             }

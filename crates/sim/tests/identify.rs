@@ -56,6 +56,15 @@ fn identify_seed(seed: u64) -> Case {
             "seed {seed}: {name}"
         );
     }
+    // The identification flight holds its heading: its samples lie on a circle, not a sphere, and
+    // the hard iron is refused, naming why.
+    match &id.hard_iron {
+        Err(r) => assert!(
+            r.why.contains("rotations about at least two axes"),
+            "seed {seed}: {r}"
+        ),
+        Ok(h) => panic!("seed {seed}: hard iron from a flight without rotations: {h:?}"),
+    }
     let v = id.vertical.unwrap_or_else(|r| panic!("seed {seed}: {r}"));
     assert!(!v.reversed, "seed {seed}: the base's sense is the truth's");
     let mut rows = vec![
