@@ -54,16 +54,11 @@ pub struct Settings {
     pub source_path: std::path::PathBuf,
 }
 
-/// Settings from `config` (or the paper airframe's defaults), with an optional process-model override.
+/// Settings from `config` (or the paper airframe's defaults), with an optional process-model override:
+/// [`load_layers`] with one file or none.
 pub fn load(config: Option<&Path>, model: Option<ProcessModel>) -> Result<Settings, SettingsError> {
-    let mut settings = match config {
-        None => shipped(),
-        Some(path) => from_file(path)?,
-    };
-    if let Some(m) = model {
-        settings.ekf.process_model = m;
-    }
-    Ok(settings)
+    let layers: Vec<std::path::PathBuf> = config.map(Path::to_path_buf).into_iter().collect();
+    load_layers(&layers, model)
 }
 
 /// Settings from several files, each over the ones before it (`heli_config::load_layers`; none:
@@ -100,12 +95,6 @@ pub fn shipped() -> Settings {
         Ok(cfg) => from_config(cfg),
         Err(e) => panic!("the shipped config/paper-heli.toml does not load: {e}"),
     }
-}
-
-fn from_file(path: &Path) -> Result<Settings, SettingsError> {
-    heli_config::load(path)
-        .map(from_config)
-        .map_err(|e| SettingsError::Config(e.to_string()))
 }
 
 /// Maps the file's sections onto the loop's pieces.

@@ -1,6 +1,8 @@
 //! The daemon's command line against what a user or a broken environment gives it (issue 12,
 //! finding 4): a dead log reader never kills it, and nonsense options are refused before it runs.
 
+mod common;
+
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -26,16 +28,8 @@ fn a_dead_log_reader_does_not_kill_the_daemon() {
         .expect("the daemon starts");
     drop(child.stderr.take()); // the reader dies before the first line
     let start = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().expect("wait") {
-            break s;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "the daemon did not stop"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status =
+        common::wait_at_most(&mut child, Duration::from_secs(20)).expect("the daemon did not stop");
     assert_eq!(status.code(), Some(0), "{status}");
     assert!(
         start.elapsed() >= Duration::from_secs(1),
@@ -111,16 +105,8 @@ fn a_stalled_log_reader_does_not_stall_the_daemon() {
         .spawn()
         .expect("the daemon starts");
     let start = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().expect("wait") {
-            break s;
-        }
-        if start.elapsed() > Duration::from_secs(15) {
-            let _ = child.kill();
-            panic!("the daemon blocked on its full log pipe");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = common::wait_at_most(&mut child, Duration::from_secs(15))
+        .expect("the daemon blocked on its full log pipe");
     assert_eq!(status.code(), Some(0), "{status}");
     assert!(start.elapsed() < Duration::from_secs(10));
     drop(reader);

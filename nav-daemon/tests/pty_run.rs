@@ -14,6 +14,8 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+
 use heli_protocol::{CommandFrame, SensorFrame, StreamDecoder, SENSOR_FRAME_LEN};
 use serialport::{SerialPort, TTYPort};
 
@@ -89,25 +91,11 @@ impl Mcu {
 
 /// The summary's (frames, commands, answers dropped).
 fn summary(log: &str) -> (usize, usize, usize) {
-    let line = log
-        .lines()
-        .rev()
-        .find(|l| l.contains("answers dropped (backlog)"))
-        .unwrap_or_else(|| panic!("no summary in:\n{log}"));
-    let before = |label: &str| -> usize {
-        let at = line
-            .find(label)
-            .unwrap_or_else(|| panic!("{label} in {line}"));
-        line[..at]
-            .split(|c: char| !c.is_ascii_digit())
-            .rfind(|s| !s.is_empty())
-            .and_then(|s| s.parse().ok())
-            .unwrap_or_else(|| panic!("a number before {label} in {line}"))
-    };
+    let count = |label| common::summary_count(log, label) as usize;
     (
-        before(" frames,"),
-        before(" commands,"),
-        before(" answers dropped"),
+        count(" frames,"),
+        count(" commands,"),
+        count(" answers dropped"),
     )
 }
 

@@ -24,6 +24,8 @@
 
 #![cfg(unix)]
 
+mod common;
+
 use std::io::{Read, Write};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -77,23 +79,6 @@ struct StallReport {
     /// The core's rejected-commands counter at the continue and 1 s after.
     rejected_at_resume: u32,
     rejected_after: Option<u32>,
-}
-
-/// The numbers before `label` in the daemon's summary line ("N frames, M commands, ...").
-fn summary_count(log: &str, label: &str) -> u64 {
-    let line = log
-        .lines()
-        .rev()
-        .find(|l| l.contains("answers dropped (backlog)"))
-        .unwrap_or_else(|| panic!("no summary line in:\n{log}"));
-    let at = line
-        .find(label)
-        .unwrap_or_else(|| panic!("no '{label}' in {line}"));
-    line[..at]
-        .split(|c: char| !c.is_ascii_digit())
-        .rfind(|s| !s.is_empty())
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("no number before '{label}' in {line}"))
 }
 
 fn run_with_stalls(stalls: &[Stall]) {
@@ -244,9 +229,9 @@ fn run_with_stalls(stalls: &[Stall]) {
         );
     }
     let rejected = mcu.health().commands_rejected;
-    let frames = summary_count(&log, " frames,");
-    let commands = summary_count(&log, " commands,");
-    let dropped = summary_count(&log, " answers dropped");
+    let frames = common::summary_count(&log, " frames,");
+    let commands = common::summary_count(&log, " commands,");
+    let dropped = common::summary_count(&log, " answers dropped");
     println!(
         "{} frames sent, {bytes_refused} bytes the pty refused; daemon: {frames} frames, {commands} \
          commands, {dropped} answers dropped; MCU: {commands_received} commands received, {} applied \

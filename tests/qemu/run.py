@@ -202,14 +202,22 @@ def rt_available():
 # ---- the streamer (a child process: one thread, no GIL contention, its own priority) ------------
 def streamer_main(args):
     """Connects to QEMU's three sensor ports, prints T0, writes every event at T0 + s, then writes
-    `source scheduled written` per event (monotonic clock, shared with the runner) to args.log."""
+    `source scheduled written` per event (monotonic clock, shared with the runner) to args.log
+    (source + 100 for the garbage)."""
+    events = [(t, s, b, s + 100 * g) for t, s, b, g in stream_events(read_capture(args.capture))]
+    stream(args, events, settle_s=0.2)
+
+
+def stream(args, events, settle_s):
+    """The streamer's loop, for this runner and tests/qemu/stall.py: SCHED_FIFO at args.prio when
+    allowed, connects to QEMU's sensor ports (args.stream, comma-separated), prints `T0 <time>`,
+    writes each event (capture s, socket 0-2, bytes, log code) at T0 + its time, logs `code
+    scheduled written` per event to args.log, and closes the sockets `settle_s` later."""
     if args.prio:
         try:
             fifo(args.prio)
         except OSError as e:
             print(f"streamer: SCHED_FIFO refused ({e})", file=sys.stderr, flush=True)
-    cap = read_capture(args.capture)
-    events = stream_events(cap)
     socks = []
     for p in [int(x) for x in args.stream.split(",")]:
         for _ in range(200):
@@ -236,9 +244,9 @@ def streamer_main(args):
         socks[s].sendall(b)
         out.append((target, w))
     with open(args.log, "w") as f:
-        for (target, w), (_, s, _, g) in zip(out, events):
-            f.write(f"{s + 100 * g} {target!r} {w!r}\n")
-    time.sleep(0.2)
+        for (target, w), (_, _, _, code) in zip(out, events):
+            f.write(f"{code} {target!r} {w!r}\n")
+    time.sleep(settle_s)
     for s in socks:
         s.close()
 

@@ -78,45 +78,10 @@ def events_of(cap, end):
 
 
 def streamer_main(args):
-    """As run.py's streamer: connects to QEMU's sensor ports, prints T0, writes each record at T0 +
-    its capture time, then logs `socket scheduled written` per record (monotonic clock)."""
-    if args.prio:
-        try:
-            fifo(args.prio)
-        except OSError as e:
-            print(f"streamer: SCHED_FIFO refused ({e})", file=sys.stderr, flush=True)
-    events = events_of(read_capture(args.capture), args.end)
-    socks = []
-    for p in [int(x) for x in args.stream.split(",")]:
-        for _ in range(200):
-            try:
-                s = socket.create_connection(("127.0.0.1", p))
-                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                socks.append(s)
-                break
-            except OSError:
-                time.sleep(0.05)
-        else:
-            raise SystemExit(f"streamer: cannot connect to QEMU's port {p}")
-    time.sleep(0.3)
-    t0 = time.monotonic() + 0.05
-    print(f"T0 {t0!r}", flush=True)
-    out = []
-    mono, sleep = time.monotonic, time.sleep
-    for ts, s, b in events:
-        target = t0 + ts
-        d = target - mono()
-        if d > 0:
-            sleep(d)
-        w = mono()
-        socks[s].sendall(b)
-        out.append((target, w))
-    with open(args.log, "w") as f:
-        for (target, w), (_, s, _) in zip(out, events):
-            f.write(f"{s} {target!r} {w!r}\n")
-    time.sleep(0.5)
-    for s in socks:
-        s.close()
+    """run.py's streamer loop on this check's events: each record at T0 + its capture time, then
+    `socket scheduled written` per record (monotonic clock)."""
+    events = [(t, s, b, s) for t, s, b in events_of(read_capture(args.capture), args.end)]
+    e2e.stream(args, events, settle_s=0.5)
 
 
 class Wire:

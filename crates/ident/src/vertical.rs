@@ -73,8 +73,6 @@ pub struct VerticalFit {
     pub rows_effective: f64,
     /// Residual 1σ, m/s² (what Eq. (8) does not explain: wind, vibration, unmodelled drag).
     pub residual_sd_mps2: f64,
-    /// The rows (height m, δ_col µs in the identified sense, −f_z − g m/s²) for the plots.
-    pub points: Vec<(f64, f64, f64)>,
     /// Per row, (height m, what the first stage leaves, m/s²): the ground effect's share of the
     /// vertical acceleration, the points of the paper's Fig. 9.
     pub ground_effect_points: Vec<(f64, f64)>,
@@ -235,14 +233,12 @@ fn rows(samples: &[Sample], ch: &CollectiveChannel) -> Vec<Row> {
     out
 }
 
-/// Columns: δ_col, 1, w, and exp(−h/Z_GE) with a Z_GE.
-fn design(rows: &[Row], z_ge: Option<f64>) -> (DMatrix<f64>, DVector<f64>) {
-    let p = if z_ge.is_some() { 4 } else { 3 };
-    let x = DMatrix::from_fn(rows.len(), p, |i, j| match j {
+/// The first stage's regression: columns δ_col, 1, w against y.
+fn design(rows: &[Row]) -> (DMatrix<f64>, DVector<f64>) {
+    let x = DMatrix::from_fn(rows.len(), 3, |i, j| match j {
         0 => rows[i].delta,
         1 => 1.0,
-        2 => rows[i].w_mps,
-        _ => (-rows[i].h_m / z_ge.unwrap_or(1.0)).exp(),
+        _ => rows[i].w_mps,
     });
     let y = DVector::from_fn(rows.len(), |i, _| rows[i].y);
     (x, y)
@@ -322,7 +318,7 @@ pub fn fit(samples: &[Sample], ch: &CollectiveChannel) -> Result<VerticalFit, Re
             ),
         });
     }
-    let (x, y) = design(&high, None);
+    let (x, y) = design(&high);
     let first = least_squares(&x, &y).ok_or_else(|| Refusal {
         keys: all_keys.clone(),
         why: "the rows above the ground effect do not determine Z_col (a collective that never moved independently of the climb rate)".into(),
@@ -360,7 +356,6 @@ pub fn fit(samples: &[Sample], ch: &CollectiveChannel) -> Result<VerticalFit, Re
         rows: first.n,
         rows_effective: first.n_effective(),
         residual_sd_mps2: first.sigma,
-        points: rows.iter().map(|r| (r.h_m, sense * r.delta, r.y)).collect(),
     })
 }
 
