@@ -59,7 +59,7 @@ impl std::fmt::Display for CompareError {
 impl std::error::Error for CompareError {}
 
 /// The model's name in paths and tables.
-fn model_name(m: ProcessModel) -> &'static str {
+pub fn model_name(m: ProcessModel) -> &'static str {
     match m {
         ProcessModel::Helicopter => "helicopter",
         ProcessModel::Kinematic => "kinematic",
@@ -186,83 +186,141 @@ pub fn scenario_table(scenario: Scenario, helicopter: &Value, kinematic: &Value)
     t
 }
 
-/// The family rows: label, unit, path in report.json (`peer_px4.estimation_error` has the same
-/// `estimation_error` keys), whether PX4 EKF2 has it, whether larger is worse.
-const FAMILY_ROWS: [(&str, &str, &str, bool, bool); 14] = [
-    (
+/// A metric of the family tables (`compare --seeds`, `campaign`): one number per flight, read from
+/// its `report.json`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Metric {
+    /// Row label.
+    pub label: &'static str,
+    /// Unit as shown (`%`: the report holds a fraction, shown ×100).
+    pub unit: &'static str,
+    /// Path in `report.json` (`peer_px4.estimation_error` has the same `estimation_error` keys).
+    pub path: &'static str,
+    /// Whether PX4 EKF2 has it (an `estimation_error` key).
+    pub px4: bool,
+    /// Whether larger is worse (errors); otherwise smaller is (coverage).
+    pub larger_is_worse: bool,
+}
+
+impl Metric {
+    const fn new(
+        label: &'static str,
+        unit: &'static str,
+        path: &'static str,
+        px4: bool,
+        larger_is_worse: bool,
+    ) -> Self {
+        Self {
+            label,
+            unit,
+            path,
+            px4,
+            larger_is_worse,
+        }
+    }
+
+    /// Its value in a flight's report, NaN where the report has no number; with `peer`, PX4
+    /// EKF2's (NaN where EKF2 has no such metric).
+    pub fn value(&self, report: &Value, peer: bool) -> f64 {
+        let v = match (peer, self.path.strip_prefix("estimation_error.")) {
+            (false, _) => at(report, self.path),
+            (true, Some(key)) if self.px4 => &report["peer_px4"]["estimation_error"][key],
+            (true, _) => &Value::Null,
+        };
+        v.as_f64().unwrap_or(f64::NAN)
+    }
+
+    /// What the report's number is multiplied by to show it in [`Metric::unit`].
+    pub fn scale(&self) -> f64 {
+        if self.unit == "%" {
+            100.0
+        } else {
+            1.0
+        }
+    }
+
+    /// `label, unit`: the row's first cell.
+    pub fn heading(&self) -> String {
+        format!("{}, {}", self.label, self.unit)
+    }
+}
+
+/// The family metrics, in table order.
+pub const FAMILY_METRICS: [Metric; 14] = [
+    Metric::new(
         "position, horizontal RMS",
         "m",
         "estimation_error.pos_h_rms_m",
         true,
         true,
     ),
-    (
+    Metric::new(
         "position, vertical RMS",
         "m",
         "estimation_error.pos_v_rms_m",
         true,
         true,
     ),
-    (
+    Metric::new(
         "velocity, horizontal RMS",
         "m/s",
         "estimation_error.vel_h_rms_mps",
         true,
         true,
     ),
-    ("roll RMS", "°", "estimation_error.roll_rms_deg", true, true),
-    (
+    Metric::new("roll RMS", "°", "estimation_error.roll_rms_deg", true, true),
+    Metric::new(
         "pitch RMS",
         "°",
         "estimation_error.pitch_rms_deg",
         true,
         true,
     ),
-    ("yaw RMS", "°", "estimation_error.yaw_rms_deg", true, true),
-    (
+    Metric::new("yaw RMS", "°", "estimation_error.yaw_rms_deg", true, true),
+    Metric::new(
         "altitude error std",
         "m",
         "estimation_error.alt_std_m",
         true,
         true,
     ),
-    (
+    Metric::new(
         "raw GPS, horizontal RMS",
         "m",
         "gps_raw_error.pos_h_rms_m",
         false,
         true,
     ),
-    (
+    Metric::new(
         "hover: max horizontal deviation",
         "m",
         "hover.max_h_dev_m",
         false,
         true,
     ),
-    (
+    Metric::new(
         "inside 2σ: position, horizontal",
         "%",
         "coverage_2sigma.pos_h",
         false,
         false,
     ),
-    (
+    Metric::new(
         "inside 2σ: position, vertical",
         "%",
         "coverage_2sigma.pos_v",
         false,
         false,
     ),
-    (
+    Metric::new(
         "inside 2σ: velocity, horizontal",
         "%",
         "coverage_2sigma.vel_h",
         false,
         false,
     ),
-    ("inside 2σ: tilt", "%", "coverage_2sigma.tilt", false, false),
-    (
+    Metric::new("inside 2σ: tilt", "%", "coverage_2sigma.tilt", false, false),
+    Metric::new(
         "inside 2σ: heading",
         "%",
         "coverage_2sigma.heading",
@@ -271,31 +329,171 @@ const FAMILY_ROWS: [(&str, &str, &str, bool, bool); 14] = [
     ),
 ];
 
-/// "mean / worst (seed)" of one metric over the seeds' reports; `None` without a number.
-fn family_cell(values: &[(u64, f64)], larger_is_worse: bool, percent: bool) -> String {
-    let v: Vec<(u64, f64)> = values
-        .iter()
-        .copied()
-        .filter(|(_, x)| x.is_finite())
-        .collect();
-    if v.is_empty() {
-        return "n/a".into();
-    }
-    let mean = v.iter().map(|(_, x)| x).sum::<f64>() / v.len() as f64;
-    let worst = v.iter().copied().fold(v[0], |w, c| {
-        let worse = if larger_is_worse {
-            c.1 > w.1
-        } else {
-            c.1 < w.1
+/// One metric over a family of flights: the statistics both `compare --seeds` and `campaign` print.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    /// Flights with a number.
+    pub n: usize,
+    /// Their mean.
+    pub mean: f64,
+    /// The worst flight's seed and value (the first of equals, in the given order).
+    pub worst: (u64, f64),
+    /// Sample standard deviation (n − 1); NaN for one flight.
+    pub std: f64,
+    /// Half-width of the 95 % confidence interval of the mean, Student's t with n − 1 degrees of
+    /// freedom: t·s/√n (the seeds are independent draws of the world and the airframe); NaN for
+    /// one flight.
+    pub ci95_half: f64,
+    /// The values, ascending (quantiles, box plots).
+    pub sorted: Vec<f64>,
+}
+
+impl Summary {
+    /// The statistics of the finite values among `values` (seed, value); `None` without one.
+    pub fn of(values: &[(u64, f64)], larger_is_worse: bool) -> Option<Self> {
+        let v: Vec<(u64, f64)> = values
+            .iter()
+            .copied()
+            .filter(|(_, x)| x.is_finite())
+            .collect();
+        let first = *v.first()?;
+        let n = v.len();
+        let mean = v.iter().map(|(_, x)| x).sum::<f64>() / n as f64;
+        let worst = v.iter().copied().fold(first, |w, c| {
+            let worse = if larger_is_worse {
+                c.1 > w.1
+            } else {
+                c.1 < w.1
+            };
+            if worse {
+                c
+            } else {
+                w
+            }
+        });
+        let (std, ci95_half) = match n {
+            1 => (f64::NAN, f64::NAN),
+            _ => {
+                let var = v.iter().map(|(_, x)| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+                let std = var.sqrt();
+                (std, t_975(n - 1) * std / (n as f64).sqrt())
+            }
         };
-        if worse {
-            c
-        } else {
-            w
+        let mut sorted: Vec<f64> = v.iter().map(|(_, x)| *x).collect();
+        sorted.sort_by(f64::total_cmp);
+        Some(Self {
+            n,
+            mean,
+            worst,
+            std,
+            ci95_half,
+            sorted,
+        })
+    }
+
+    /// The `p` quantile (0…1), linear between order statistics (Hyndman and Fan's type 7, the
+    /// default of R and NumPy).
+    pub fn quantile(&self, p: f64) -> f64 {
+        let h = (self.sorted.len() - 1) as f64 * p.clamp(0.0, 1.0);
+        let (lo, frac) = (h.floor() as usize, h - h.floor());
+        match self.sorted.get(lo + 1) {
+            Some(hi) if frac > 0.0 => self.sorted[lo] + frac * (hi - self.sorted[lo]),
+            _ => self.sorted[lo],
         }
-    });
-    let k = if percent { 100.0 } else { 1.0 };
-    format!("{:.2} / {:.2} ({})", mean * k, worst.1 * k, worst.0)
+    }
+}
+
+/// Student's t 0.975 quantile for `dof` degrees of freedom (≥ 1): tabulated to 30 (any statistics
+/// table, four decimals), then the Cornish-Fisher expansion about the normal's 1.959964 (Abramowitz
+/// and Stegun 26.7.5, three terms: within 1e-4 of the table at 30 and closer beyond).
+pub fn t_975(dof: usize) -> f64 {
+    const TABLE: [f64; 30] = [
+        12.7062, 4.3027, 3.1824, 2.7764, 2.5706, 2.4469, 2.3646, 2.3060, 2.2622, 2.2281, 2.2010,
+        2.1788, 2.1604, 2.1448, 2.1314, 2.1199, 2.1098, 2.1009, 2.0930, 2.0860, 2.0796, 2.0739,
+        2.0687, 2.0639, 2.0595, 2.0555, 2.0518, 2.0484, 2.0452, 2.0423,
+    ];
+    match dof {
+        0 => f64::NAN,
+        1..=30 => TABLE[dof - 1],
+        _ => {
+            let (z, nu) = (1.959_963_984_540_054_f64, dof as f64);
+            z + (z.powi(3) + z) / (4.0 * nu)
+                + (5.0 * z.powi(5) + 16.0 * z.powi(3) + 3.0 * z) / (96.0 * nu * nu)
+                + (3.0 * z.powi(7) + 19.0 * z.powi(5) + 17.0 * z.powi(3) - 15.0 * z)
+                    / (384.0 * nu.powi(3))
+        }
+    }
+}
+
+/// "mean / worst (seed)" of one metric over the seeds' reports; `n/a` without a number.
+fn family_cell(values: &[(u64, f64)], metric: &Metric) -> String {
+    let Some(s) = Summary::of(values, metric.larger_is_worse) else {
+        return "n/a".into();
+    };
+    let k = metric.scale();
+    format!("{:.2} / {:.2} ({})", s.mean * k, s.worst.1 * k, s.worst.0)
+}
+
+/// One value column of a family table: its header and the flights (seed, report); with `peer`,
+/// PX4 EKF2's numbers in those reports (`—` for the metrics EKF2 does not have).
+#[derive(Debug, Clone)]
+pub struct FamilyColumn<'a> {
+    /// The column's header.
+    pub header: String,
+    /// The flights, seed and `report.json`.
+    pub flights: Vec<(u64, &'a Value)>,
+    /// PX4 EKF2's column.
+    pub peer: bool,
+}
+
+/// The rows of a family table (header, separator, one row per [`FAMILY_METRICS`] entry), each
+/// cell `cell(seed and value of every flight, metric)`: one table layout for `compare --seeds` and
+/// `campaign`.
+pub fn family_rows(
+    columns: &[FamilyColumn],
+    cell: impl Fn(&[(u64, f64)], &Metric) -> String,
+) -> String {
+    let mut t = String::from("| metric |");
+    for c in columns {
+        let _ = write!(t, " {} |", c.header);
+    }
+    t.push_str("\n|---|");
+    for _ in columns {
+        t.push_str("---:|");
+    }
+    t.push('\n');
+    for metric in &FAMILY_METRICS {
+        let _ = write!(t, "| {} |", metric.heading());
+        for c in columns {
+            let v = match c.peer && !metric.px4 {
+                true => "—".into(),
+                false => {
+                    let values: Vec<(u64, f64)> = c
+                        .flights
+                        .iter()
+                        .map(|(s, r)| (*s, metric.value(r, c.peer)))
+                        .collect();
+                    cell(&values, metric)
+                }
+            };
+            let _ = write!(t, " {v} |");
+        }
+        t.push('\n');
+    }
+    t
+}
+
+fn family_column<'a>(
+    header: &str,
+    seeds: &[u64],
+    reports: &'a [Value],
+    peer: bool,
+) -> FamilyColumn<'a> {
+    FamilyColumn {
+        header: header.into(),
+        flights: seeds.iter().copied().zip(reports).collect(),
+        peer,
+    }
 }
 
 /// One scenario's family table: each metric's mean and worst seed over `seeds`, for the
@@ -310,44 +508,34 @@ pub fn family_table(
     let duration = helicopter
         .first()
         .map_or("n/a".into(), |r| cell(&r["duration_s"]));
-    let mut t = format!(
-        "#### {} ({} s, seeds {}–{}: mean / worst (seed))\n\n| metric | helicopter model | kinematic model |{}\n|---|---:|---:|{}\n",
+    let mut columns = vec![
+        family_column("helicopter model", seeds, helicopter, false),
+        family_column("kinematic model", seeds, kinematic, false),
+    ];
+    if peer {
+        columns.push(family_column("PX4 EKF2", seeds, helicopter, true));
+    }
+    format!(
+        "#### {} ({} s, seeds {}–{}: mean / worst (seed))\n\n{}",
         scenario.name(),
         duration.trim_end_matches(".00"),
         seeds.first().unwrap_or(&0),
         seeds.last().unwrap_or(&0),
-        if peer { " PX4 EKF2 |" } else { "" },
-        if peer { "---:|" } else { "" },
-    );
-    let column = |reports: &[Value], path: &str| -> Vec<(u64, f64)> {
-        seeds
-            .iter()
-            .zip(reports)
-            .map(|(s, r)| (*s, at(r, path).as_f64().unwrap_or(f64::NAN)))
-            .collect()
-    };
-    for (label, unit, path, px4, worse_up) in FAMILY_ROWS {
-        let percent = unit == "%";
-        let _ = write!(
-            t,
-            "| {label}, {unit} | {} | {} |",
-            family_cell(&column(helicopter, path), worse_up, percent),
-            family_cell(&column(kinematic, path), worse_up, percent)
-        );
-        if peer {
-            let v = match (px4, path.strip_prefix("estimation_error.")) {
-                (true, Some(key)) => family_cell(
-                    &column(helicopter, &format!("peer_px4.estimation_error.{key}")),
-                    worse_up,
-                    percent,
-                ),
-                _ => "—".into(),
-            };
-            let _ = write!(t, " {v} |");
-        }
-        t.push('\n');
-    }
-    t
+        family_rows(&columns, family_cell)
+    )
+}
+
+/// Flies `flight` (both halves, as `fly` does), writes its outputs and returns its `report.json`.
+/// One place for `compare` and `campaign`; `progress` hears the simulated time now and then.
+pub fn fly_report(
+    flight: &FlightOptions,
+    progress: impl FnMut(f64),
+) -> Result<Value, CompareError> {
+    let (s, m) = (flight.scenario.name(), model_name(flight.model));
+    let result = fly(flight, progress).map_err(|e| CompareError::Flight(s, m, e.to_string()))?;
+    crate::output::finish(flight, &result)
+        .map_err(|e| CompareError::Flight(s, m, e.to_string()))?;
+    read_report(&flight.out_dir)
 }
 
 /// Flies everything and writes `compare.md`; returns its text. `progress` hears of each flight.
@@ -383,11 +571,7 @@ pub fn compare(
                     airframe: None,
                     gap: None,
                 };
-                let result =
-                    fly(&flight, |_| {}).map_err(|e| CompareError::Flight(s, m, e.to_string()))?;
-                crate::output::finish(&flight, &result)
-                    .map_err(|e| CompareError::Flight(s, m, e.to_string()))?;
-                reports[j].push(read_report(&flight.out_dir)?);
+                reports[j].push(fly_report(&flight, |_| {})?);
             }
         }
         let [heli, kin] = &reports;
@@ -491,5 +675,53 @@ mod tests {
             t.lines().skip(2).all(|l| l.matches('|').count() == 4),
             "{t}"
         );
+    }
+}
+
+#[cfg(test)]
+mod statistics {
+    use super::*;
+
+    #[test]
+    fn quantiles_are_type_7_and_the_t_quantile_joins_its_expansion() {
+        let s = Summary::of(&[(1, 4.0), (2, 1.0), (3, 3.0), (4, 2.0)], true).unwrap();
+        assert_eq!(s.sorted, vec![1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(
+            (s.quantile(0.25), s.quantile(0.5), s.quantile(1.0)),
+            (1.75, 2.5, 4.0)
+        );
+        assert_eq!(s.worst, (1, 4.0));
+        assert!((s.ci95_half - 3.1824 * (5.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-12);
+        // The expansion at 30 and 31 degrees of freedom against the table's 2.0423 and 2.0395.
+        let at = |dof: usize| {
+            let (z, nu) = (1.959_963_984_540_054_f64, dof as f64);
+            z + (z.powi(3) + z) / (4.0 * nu)
+                + (5.0 * z.powi(5) + 16.0 * z.powi(3) + 3.0 * z) / (96.0 * nu * nu)
+                + (3.0 * z.powi(7) + 19.0 * z.powi(5) + 17.0 * z.powi(3) - 15.0 * z)
+                    / (384.0 * nu.powi(3))
+        };
+        assert!((at(30) - t_975(30)).abs() < 1e-4, "{}", at(30));
+        assert!((t_975(31) - 2.0395).abs() < 1e-4, "{}", t_975(31));
+        assert!((t_975(120) - 1.9799).abs() < 1e-4, "{}", t_975(120));
+        assert!(t_975(0).is_nan() && Summary::of(&[(1, 2.0)], true).unwrap().ci95_half.is_nan());
+    }
+
+    #[test]
+    fn the_confidence_interval_covers_the_mean_95_percent_of_the_time() {
+        // 4000 families of 5 and of 40 normal draws (mean 3, σ 2): the interval must hold the true
+        // mean in 95 % of them (binomial σ 0.34 %: within ±1.2 %).
+        let mut rng = crate::rng::Rng::new(7);
+        for n in [5u64, 40] {
+            let covered = (0..4000)
+                .filter(|_| {
+                    let v: Vec<(u64, f64)> =
+                        (0..n).map(|k| (k, 3.0 + 2.0 * rng.normal())).collect();
+                    let s = Summary::of(&v, true).unwrap();
+                    (s.mean - 3.0).abs() <= s.ci95_half
+                })
+                .count();
+            let f = covered as f64 / 4000.0;
+            assert!((f - 0.95).abs() < 0.012, "n = {n}: {f}");
+        }
     }
 }

@@ -20,6 +20,7 @@
 #![deny(missing_docs)]
 
 pub mod airframe;
+pub mod campaign;
 pub mod compare;
 pub mod flight;
 pub mod output;

@@ -137,6 +137,10 @@ enum Command {
         #[arg(long)]
         peer_px4: bool,
     },
+    /// Many flights on every core (or one shard of them, for a job array), merged into one report
+    /// per scenario: mean, 95 % confidence interval and worst seed of each metric, as markdown,
+    /// CSV, JSON and SVG box plots (docs/simulation.md, "Campaigns").
+    Campaign(heli_sim::campaign::cli::CampaignArgs),
 }
 
 fn progress_bar(now_s: f64, total_s: f64) {
@@ -365,5 +369,15 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::Campaign(args) => match heli_sim::campaign::cli::main(args) {
+            Ok(text) => {
+                println!("{text}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("heli-sim campaign: {e}");
+                ExitCode::FAILURE
+            }
+        },
     }
 }
