@@ -343,7 +343,10 @@ pub fn run_with(
         )
     };
     bar.set_message(message(0, 0));
-    let out_text = out.display().to_string();
+    // Flights fly under the absolute path, and their errors show it as `OUT`: the record is the
+    // same wherever the shard ran.
+    let abs = out.canonicalize().map_err(io(out))?;
+    let out_text = abs.display().to_string();
     let started = Instant::now();
     let flown: Vec<(f64, f64, bool)> = pool.install(|| {
         keys.par_iter()
@@ -359,7 +362,7 @@ pub fn run_with(
                         entry.duration_s,
                         spec.models[key.model],
                         key.seed,
-                        out.join("flights").join(&label),
+                        abs.join("flights").join(&label),
                     )
                 };
                 let job = Job {
