@@ -230,6 +230,8 @@ pub struct RunSummary {
     pub simulated_s: f64,
     /// Wall time, s.
     pub wall_s: f64,
+    /// CPU time of the flights, s (Linux; `None` elsewhere).
+    pub cpu_s: Option<f64>,
     /// The report's markdown (a whole campaign only).
     pub report_md: Option<String>,
 }
@@ -239,6 +241,14 @@ impl RunSummary {
     pub fn per_core(&self) -> f64 {
         self.simulated_s / (self.wall_s * self.threads as f64)
     }
+}
+
+/// One flight's times, for the throughput.
+struct Flown {
+    simulated_s: f64,
+    wall_s: f64,
+    cpu_s: Option<f64>,
+    ok: bool,
 }
 
 /// One flight to fly, as a flyer sees it.
@@ -277,6 +287,15 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<(), CampaignError> 
     let tmp = path.with_extension("json.part");
     std::fs::write(&tmp, text).map_err(io(&tmp))?;
     std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+/// The calling thread's CPU time, s (Linux's `/proc/thread-self/schedstat`, ns on the CPU);
+/// `None` elsewhere. A flight runs on one worker thread, so the difference over it is the flight's
+/// CPU time whatever else the machine runs: the load-independent throughput figure.
+fn thread_cpu_s() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: u64 = text.split_whitespace().next()?.parse().ok()?;
+    Some(ns as f64 * 1e-9)
 }
 
 fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
@@ -348,7 +367,7 @@ pub fn run_with(
     let abs = out.canonicalize().map_err(io(out))?;
     let out_text = abs.display().to_string();
     let started = Instant::now();
-    let flown: Vec<(f64, f64, bool)> = pool.install(|| {
+    let flown: Vec<Flown> = pool.install(|| {
         keys.par_iter()
             .map(|key| {
                 let label = d.label(key);
@@ -370,7 +389,7 @@ pub fn run_with(
                     label,
                     flight,
                 };
-                let t0 = Instant::now();
+                let (t0, cpu0) = (Instant::now(), thread_cpu_s());
                 let total = (entry.duration_s * 1e3) as u64;
                 let mut shown = 0u64;
                 let mut progress = |t_s: f64| {
@@ -381,6 +400,7 @@ pub fn run_with(
                 let outcome = catch_unwind(AssertUnwindSafe(|| flyer(&job, &mut progress)));
                 bar.inc(total.saturating_sub(shown));
                 let wall_s = t0.elapsed().as_secs_f64();
+                let cpu_s = cpu0.zip(thread_cpu_s()).map(|(a, b)| b - a);
                 let (report, error) = match outcome {
                     Ok(Ok(r)) => (Some(r), None),
                     Ok(Err(e)) => (None, Some(e.replace(&out_text, "OUT"))),
@@ -414,26 +434,33 @@ pub fn run_with(
                 let f = failed.fetch_add(usize::from(!ok), Ordering::Relaxed) + usize::from(!ok);
                 let n = done.fetch_add(1, Ordering::Relaxed) + 1;
                 bar.set_message(message(n, f));
-                Ok((entry.duration_s, wall_s, ok))
+                Ok(Flown {
+                    simulated_s: entry.duration_s,
+                    wall_s,
+                    cpu_s,
+                    ok,
+                })
             })
             .collect::<Result<Vec<_>, CampaignError>>()
     })?;
     let wall_s = started.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    let simulated_s: f64 = flown.iter().filter(|f| f.2).map(|f| f.0).sum();
-    let failed = flown.iter().filter(|f| !f.2).count();
+    let simulated_s: f64 = flown.iter().filter(|f| f.ok).map(|f| f.simulated_s).sum();
+    let failed = flown.iter().filter(|f| !f.ok).count();
+    let cpu_s: Option<f64> = flown.iter().map(|f| f.cpu_s).sum();
     let summary = RunSummary {
         flights: keys.len(),
         failed,
         threads,
         simulated_s,
         wall_s,
+        cpu_s,
         report_md: None,
     };
     let flight_wall: serde_json::Map<String, Value> = keys
         .iter()
         .zip(&flown)
-        .map(|(k, f)| (d.label(k), json!(f.1)))
+        .map(|(k, f)| (d.label(k), json!({ "wall_s": f.wall_s, "cpu_s": f.cpu_s })))
         .collect();
     write_json(
         &out.join(THROUGHPUT),
@@ -448,7 +475,9 @@ pub fn run_with(
             "core_s": wall_s * threads as f64,
             "simulated_s_per_wall_s": simulated_s / wall_s,
             "simulated_s_per_wall_s_per_core": summary.per_core(),
-            "flight_wall_s": flight_wall,
+            "cpu_s": cpu_s,
+            "simulated_s_per_cpu_s": cpu_s.map(|c| simulated_s / c),
+            "flight_times": flight_wall,
         }),
     )?;
     write_json(
@@ -648,6 +677,10 @@ fn merge_throughput(dirs: &[PathBuf], out: &Path) -> Result<Option<f64>, Campaig
     let sum = |key: &str| shards.iter().filter_map(|s| s[key].as_f64()).sum::<f64>();
     let (simulated_s, core_s) = (sum("simulated_s"), sum("core_s"));
     let per_core = simulated_s / core_s;
+    let cpu_s = shards
+        .iter()
+        .map(|s| s["cpu_s"].as_f64())
+        .sum::<Option<f64>>();
     let shard_list: Vec<Value> = dirs
         .iter()
         .zip(&shards)
@@ -663,6 +696,8 @@ fn merge_throughput(dirs: &[PathBuf], out: &Path) -> Result<Option<f64>, Campaig
             "simulated_s": simulated_s,
             "core_s": core_s,
             "simulated_s_per_wall_s_per_core": per_core,
+            "cpu_s": cpu_s,
+            "simulated_s_per_cpu_s": cpu_s.map(|c| simulated_s / c),
         }),
     )?;
     Ok(Some(per_core))

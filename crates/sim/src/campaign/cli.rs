@@ -116,7 +116,7 @@ pub fn main(args: CampaignArgs) -> Result<String, CampaignError> {
     let _ = write!(
         text,
         "shard {}/{}: {} flights, {} failed, {:.0} simulated s in {:.1} s wall on {} threads: \
-         {:.1} simulated s per wall s, {:.1} per core ({})",
+         {:.1} simulated s per wall s, {:.1} per core{} ({})",
         shard.index,
         shard.count,
         summary.flights,
@@ -126,6 +126,10 @@ pub fn main(args: CampaignArgs) -> Result<String, CampaignError> {
         summary.threads,
         summary.simulated_s / summary.wall_s,
         summary.per_core(),
+        summary.cpu_s.map_or(String::new(), |c| format!(
+            ", {:.1} per CPU second of the flights",
+            summary.simulated_s / c
+        )),
         out.join(super::THROUGHPUT).display()
     );
     if shard.count > 1 {
