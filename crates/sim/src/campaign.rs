@@ -349,18 +349,14 @@ pub fn run_with(
         true => ProgressBar::with_draw_target(Some(total_ms), ProgressDrawTarget::stderr()),
         false => ProgressBar::hidden(),
     };
-    if let Ok(style) = ProgressStyle::with_template(
-        "{elapsed_precise} [{bar:40}] {percent:>3}% of the simulated time, eta {eta} · {msg}",
-    ) {
+    if let Ok(style) =
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {percent:>3}% eta {eta} · {msg}")
+    {
         bar.set_style(style.progress_chars("#>."));
     }
     let (done, failed) = (AtomicUsize::new(0), AtomicUsize::new(0));
-    let message = |done: usize, failed: usize| {
-        format!(
-            "{done}/{} flights, {failed} failed, {threads} threads",
-            keys.len()
-        )
-    };
+    let message =
+        |done: usize, failed: usize| format!("{done}/{} flights, {failed} failed", keys.len());
     bar.set_message(message(0, 0));
     // Flights fly under the absolute path, and their errors show it as `OUT`: the record is the
     // same wherever the shard ran.
