@@ -220,8 +220,18 @@ fn airframe_file(path: &Path) -> Result<(AirframeEntry, Airframe), CampaignError
     let name = path
         .file_stem()
         .and_then(|s| s.to_str())
-        .filter(|s| *s != DRAWN)
-        .ok_or_else(|| unreadable(format!("the file needs a UTF-8 name other than {DRAWN:?}")))?;
+        .filter(|s| {
+            *s != DRAWN
+                && !s.is_empty()
+                && s.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+        })
+        .ok_or_else(|| {
+            // The name goes into paths, CSV cells and keys.
+            unreadable(format!(
+                "the file's name (without extension) must be letters, digits, '-', '_' or '.', and not {DRAWN:?}"
+            ))
+        })?;
     Ok((
         AirframeEntry {
             name: name.to_owned(),
@@ -449,6 +459,17 @@ mod tests {
             "{e}"
         );
         assert!(e.to_string().contains("--airframes"), "{e}");
+        // A readable file whose name cannot be a path component or a CSV cell.
+        let odd = std::env::temp_dir().join(format!("heli {}.toml", std::process::id()));
+        let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/paper-heli.toml");
+        std::fs::copy(&shipped, &odd).unwrap();
+        let e = CampaignSpec::from_args(&SpecArgs {
+            airframes: Some(odd.display().to_string()),
+            ..args("1")
+        })
+        .unwrap_err();
+        let _ = std::fs::remove_file(&odd);
+        assert!(e.to_string().contains("must be letters, digits"), "{e}");
         let e = CampaignSpec::from_args(&SpecArgs {
             duration_s: Some(-1.0),
             ..args("1")
