@@ -58,6 +58,7 @@ pub(crate) fn convert(raw: &RawFile, path: &Path) -> R<DaemonConfig> {
     let control = control(cx, raw.control.as_ref(), &link, &ekf.params)?;
     let baro = baro(cx, raw.baro.as_ref())?;
     let mag_calibration = magnetometer(cx, raw.magnetometer.as_ref())?;
+    let telemetry = crate::telemetry::telemetry(cx, raw.telemetry.as_ref())?;
     Ok(DaemonConfig {
         mag_calibration,
         pedal,
@@ -69,6 +70,7 @@ pub(crate) fn convert(raw: &RawFile, path: &Path) -> R<DaemonConfig> {
         link,
         control,
         baro,
+        telemetry,
         source_path: path.to_owned(),
     })
 }

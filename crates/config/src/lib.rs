@@ -21,6 +21,7 @@ mod check;
 mod convert;
 mod error;
 mod raw;
+mod telemetry;
 pub mod write;
 
 use std::path::{Path, PathBuf};
@@ -29,6 +30,7 @@ use heli_ekf::filter::EkfConfig;
 use heli_sensors::gx1::{GainScales, TickPeriod};
 
 pub use error::ConfigError;
+pub use telemetry::{Endpoint, TelemetryConfig, Tunable, MAX_STREAM_HZ, TELEMETRY_STREAMS};
 
 /// Number of servo channels, in `heli_protocol::ServoChannel` order: lat, lon, col, ped, throttle.
 pub const SERVO_CHANNELS: usize = 5;
@@ -70,6 +72,8 @@ pub struct DaemonConfig {
     pub mag_calibration: MagCalibration,
     /// What the pedal width drives (`airframe.pedal_drives`, `airframe.tail_gyro_*`).
     pub pedal: heli_model::PedalInput,
+    /// MAVLink 2 to a ground station (`[telemetry]`).
+    pub telemetry: TelemetryConfig,
     /// The file this came from.
     pub source_path: PathBuf,
 }
@@ -363,7 +367,7 @@ pub fn load_layers(paths: &[PathBuf]) -> Result<DaemonConfig, ConfigError> {
 }
 
 /// Merges `over` into `into`: tables recursively, everything else replaced.
-fn merge(into: &mut toml::Table, over: &toml::Table) {
+pub(crate) fn merge(into: &mut toml::Table, over: &toml::Table) {
     for (k, v) in over {
         match (into.get_mut(k), v) {
             (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),

@@ -24,6 +24,7 @@ pub(crate) struct RawFile {
     pub control: Option<RawControl>,
     pub baro: Option<RawBaro>,
     pub magnetometer: Option<RawMagnetometer>,
+    pub telemetry: Option<RawTelemetry>,
 }
 
 /// `[magnetometer]`: the calibration of the HMR2300 as mounted.
@@ -246,4 +247,34 @@ pub(crate) struct RawPwmChannel {
 #[serde(deny_unknown_fields)]
 pub(crate) struct RawBaro {
     pub reference_pa: Leaf,
+}
+
+/// `[telemetry]`.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawTelemetry {
+    pub enable: Leaf,
+    pub system_id: Leaf,
+    pub component_id: Leaf,
+    pub endpoint: Leaf,
+    pub signing: Leaf,
+    pub rates_hz: Option<RawRates>,
+}
+
+/// `[telemetry.rates_hz]`: one key per streamed message (`telemetry::TELEMETRY_STREAMS`).
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawRates {
+    pub heartbeat: Leaf,
+    pub attitude: Leaf,
+    pub attitude_quaternion: Leaf,
+    pub local_position_ned: Leaf,
+    pub global_position_int: Leaf,
+    pub gps_raw_int: Leaf,
+    pub scaled_pressure: Leaf,
+    pub highres_imu: Leaf,
+    pub servo_output_raw: Leaf,
+    pub rc_channels: Leaf,
+    pub estimator_status: Leaf,
+    pub sys_status: Leaf,
 }
