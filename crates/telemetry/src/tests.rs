@@ -1,0 +1,499 @@
+use super::*;
+use std::path::Path;
+
+const SHIPPED: &str = include_str!("../../../config/paper-heli.toml");
+
+fn telemetry() -> Telemetry {
+    Telemetry::new(Tunable::parse_str(SHIPPED, Path::new("paper-heli.toml")).expect("shipped"))
+}
+
+/// A vehicle that records what it was given, and refuses when told to.
+#[derive(Default)]
+struct Recorder {
+    applied: Vec<DaemonConfig>,
+    refuse: bool,
+}
+
+impl Vehicle for Recorder {
+    fn apply(&mut self, config: &DaemonConfig) -> Result<(), String> {
+        if self.refuse {
+            return Err("design failed".to_owned());
+        }
+        self.applied.push(config.clone());
+        Ok(())
+    }
+}
+
+fn hovering(t_s: f64) -> Snapshot {
+    Snapshot {
+        t_s,
+        mcu_mode: FlightMode::AutonomousHover,
+        command_mode: FlightMode::AutonomousHover,
+        healthy: true,
+        initialized: true,
+        heading_known: true,
+        q: [0.9961947, 0.0, 0.0, 0.0871557],
+        euler_rad: [0.01, -0.02, 10f64.to_radians()],
+        rates_radps: [0.1, 0.2, 0.3],
+        position_ned_m: [1.25, -2.5, -3.0],
+        velocity_ned_mps: [0.5, 0.0, -0.1],
+        global: Some([48.85, 2.35, 80.0]),
+        hover_ned_m: Some([0.0, 0.0, -3.0]),
+        max_distance_m: 30.0,
+        baro: Some((100_900.0, 21.5)),
+        ..Snapshot::default()
+    }
+}
+
+fn parse(bytes: &[u8]) -> Vec<(MavHeader, MavMessage)> {
+    let mut r = mavlink::MavlinkReader::new(bytes);
+    let mut out = Vec::new();
+    while let Ok(m) = r.read_message::<MavMessage>(mavlink::MavlinkVersion::V2) {
+        out.push(m);
+    }
+    out
+}
+
+fn tick(t: &mut Telemetry, s: &Snapshot) -> Vec<MavMessage> {
+    let mut bytes = Vec::new();
+    t.tick(s, &mut |b| bytes.extend_from_slice(b));
+    parse(&bytes).into_iter().map(|(_, m)| m).collect()
+}
+
+fn encode(msg: &MavMessage) -> Vec<u8> {
+    let mut buf = Vec::new();
+    let h = MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
+    };
+    mavlink::write_v2_msg(&mut buf, h, msg).expect("encode");
+    buf
+}
+
+fn param_set(name: &str, value: f32) -> Vec<u8> {
+    encode(&MavMessage::PARAM_SET(m::PARAM_SET_DATA {
+        param_value: value,
+        target_system: 1,
+        target_component: 1,
+        param_id: name.into(),
+        param_type: m::MavParamType::MAV_PARAM_TYPE_REAL32,
+    }))
+}
+
+fn param_values(msgs: &[MavMessage]) -> Vec<(String, f32)> {
+    msgs.iter()
+        .filter_map(|m| match m {
+            MavMessage::PARAM_VALUE(v) => Some((
+                v.param_id
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_owned(),
+                v.param_value,
+            )),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn every_stream_round_trips_with_the_snapshots_values() {
+    let mut t = telemetry();
+    let s = hovering(12.3456);
+    let mut bytes = Vec::new();
+    t.tick(&s, &mut |b| bytes.extend_from_slice(b));
+    let msgs = parse(&bytes);
+    // The first tick sends every stream once (GPS_RAW_INT has no GPS yet: 11 of 12).
+    assert_eq!(msgs.len(), 11, "{msgs:?}");
+    assert!(msgs
+        .iter()
+        .all(|(h, _)| h.system_id == 1 && h.component_id == 1));
+    let seqs: Vec<u8> = msgs.iter().map(|(h, _)| h.sequence).collect();
+    assert_eq!(seqs, (0..11).collect::<Vec<u8>>());
+    for (_, msg) in &msgs {
+        match msg {
+            MavMessage::HEARTBEAT(h) => {
+                assert_eq!(h.mavtype, m::MavType::MAV_TYPE_HELICOPTER);
+                assert_eq!(h.custom_mode, 1);
+                assert_eq!(h.system_status, m::MavState::MAV_STATE_ACTIVE);
+                assert!(h
+                    .base_mode
+                    .contains(m::MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED));
+            }
+            MavMessage::ATTITUDE(a) => {
+                assert_eq!(a.time_boot_ms, 12_346);
+                assert!((f64::from(a.roll) - 0.01).abs() < 1e-7);
+                assert!((f64::from(a.yaw) - 10f64.to_radians()).abs() < 1e-7);
+                assert!((f64::from(a.yawspeed) - 0.3).abs() < 1e-7);
+            }
+            MavMessage::LOCAL_POSITION_NED(p) => {
+                assert_eq!((p.x, p.y, p.z), (1.25, -2.5, -3.0));
+            }
+            MavMessage::GLOBAL_POSITION_INT(g) => {
+                assert_eq!((g.lat, g.lon, g.alt), (488_500_000, 23_500_000, 80_000));
+                assert_eq!(g.relative_alt, 3000);
+                assert_eq!(g.hdg, 1000);
+            }
+            MavMessage::SCALED_PRESSURE(p) => {
+                assert!((p.press_abs - 1009.0).abs() < 1e-3);
+                assert_eq!(p.temperature, 2150);
+            }
+            MavMessage::SYS_STATUS(st) => {
+                let gps = m::MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS;
+                assert!(st.onboard_control_sensors_present.contains(gps));
+                assert!(st.onboard_control_sensors_health.contains(gps));
+            }
+            _ => {}
+        }
+    }
+}
+
+#[test]
+fn each_stream_keeps_its_rate_on_frames_at_75_hz() {
+    let mut t = telemetry();
+    let mut counts = std::collections::HashMap::<u32, usize>::new();
+    let mut s = hovering(0.0);
+    s.gps = Some(GpsRaw {
+        fix: 3,
+        fix_ok: true,
+        num_sv: 8,
+        ..GpsRaw::default()
+    });
+    for k in 0..(75 * 20) {
+        s.t_s = f64::from(k) / 75.0;
+        for m in tick(&mut t, &s) {
+            *counts.entry(mavlink::Message::message_id(&m)).or_default() += 1;
+        }
+    }
+    // 20 s: 20 heartbeats, 200 of each 10 Hz stream (± one for the ends).
+    assert!((20..=21).contains(&counts[&0]), "{counts:?}");
+    for id in &STREAM_MSG_IDS[1..] {
+        let n = counts.get(id).copied().unwrap_or(0);
+        assert!((199..=201).contains(&n), "message {id}: {n}");
+    }
+    // A stream set to 4 Hz by the parameter: 80 in the next 20 s.
+    let mut v = Recorder::default();
+    t.receive(&param_set("MAV_RATE_ATT", 4.0), &s, &mut v);
+    assert!(v.applied.is_empty(), "a rate is the telemetry's own");
+    let mut n = 0;
+    for k in (75 * 20)..(75 * 40) {
+        s.t_s = f64::from(k) / 75.0;
+        n += tick(&mut t, &s)
+            .iter()
+            .filter(|m| matches!(m, MavMessage::ATTITUDE(_)))
+            .count();
+    }
+    assert!((79..=81).contains(&n), "{n}");
+}
+
+#[test]
+fn a_bad_value_is_refused_by_the_loaders_rule_and_the_value_stays() {
+    let mut t = telemetry();
+    let s = hovering(1.0);
+    let mut v = Recorder::default();
+    t.receive(&param_set("CTL_MAX_TILT", 200.0), &s, &mut v);
+    let msgs = tick(&mut t, &s);
+    assert_eq!(param_values(&msgs), vec![("CTL_MAX_TILT".to_owned(), 20.0)]);
+    assert!(v.applied.is_empty());
+    let warned = msgs.iter().any(|m| {
+        matches!(m, MavMessage::STATUSTEXT(x)
+        if x.text.to_str().unwrap_or("").starts_with("control.max_tilt_deg: expected"))
+    });
+    assert!(warned, "{msgs:?}");
+    // A good one: applied to the vehicle whole, and reported.
+    t.receive(&param_set("LQR_Q_POS", 2.0), &s, &mut v);
+    assert_eq!(
+        param_values(&tick(&mut t, &s)),
+        vec![("LQR_Q_POS".to_owned(), 2.0)]
+    );
+    assert_eq!(v.applied.len(), 1);
+    assert_eq!(v.applied[0].control.q.position, 2.0);
+    // The vehicle refuses (the design fails): not committed, the old value answered.
+    v.refuse = true;
+    t.receive(&param_set("LQR_Q_POS", 5.0), &s, &mut v);
+    assert_eq!(
+        param_values(&tick(&mut t, &s)),
+        vec![("LQR_Q_POS".to_owned(), 2.0)]
+    );
+    assert_eq!(t.tunable().config.control.q.position, 2.0);
+    assert_eq!(t.stats().refused, 2);
+    // The hover point by parameter only off the controller (manual): in flight it is the set point's.
+    v.refuse = false;
+    t.receive(&param_set("HOVER_D", -6.0), &s, &mut v);
+    assert_eq!(
+        param_values(&tick(&mut t, &s)),
+        vec![("HOVER_D".to_owned(), -3.0)]
+    );
+    let manual = Snapshot {
+        mcu_mode: FlightMode::Manual,
+        command_mode: FlightMode::AutonomousHover,
+        ..s
+    };
+    t.receive(&param_set("HOVER_D", -6.0), &manual, &mut v);
+    assert_eq!(
+        param_values(&tick(&mut t, &s)),
+        vec![("HOVER_D".to_owned(), -6.0)]
+    );
+}
+
+#[test]
+fn the_list_has_every_parameter_with_its_index() {
+    let mut t = telemetry();
+    let s = hovering(1.0);
+    let list = encode(&MavMessage::PARAM_REQUEST_LIST(
+        m::PARAM_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+        },
+    ));
+    t.receive(&list, &s, &mut Recorder::default());
+    let values = param_values(&tick(&mut t, &s));
+    assert_eq!(values.len(), PARAMS.len());
+    assert!(PARAMS.iter().all(|p| p.name.len() <= 16));
+    assert_eq!(values[12], ("HOVER_D".to_owned(), -3.0));
+    // Not for us: ignored.
+    let other = encode(&MavMessage::PARAM_REQUEST_LIST(
+        m::PARAM_REQUEST_LIST_DATA {
+            target_system: 7,
+            target_component: 1,
+        },
+    ));
+    t.receive(&other, &s, &mut Recorder::default());
+    assert!(param_values(&tick(&mut t, &s)).is_empty());
+}
+
+fn command(cmd: m::MavCmd, p1: f32, p2: f32) -> Vec<u8> {
+    encode(&MavMessage::COMMAND_LONG(m::COMMAND_LONG_DATA {
+        param1: p1,
+        param2: p2,
+        command: cmd,
+        target_system: 1,
+        target_component: 1,
+        ..m::COMMAND_LONG_DATA::DEFAULT
+    }))
+}
+
+fn acks(msgs: &[MavMessage]) -> Vec<(m::MavCmd, m::MavResult)> {
+    msgs.iter()
+        .filter_map(|m| match m {
+            MavMessage::COMMAND_ACK(a) => Some((a.command, a.result)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn commands_are_acknowledged() {
+    use m::MavCmd as C;
+    use m::MavResult as R;
+    let mut t = telemetry();
+    let s = hovering(1.0);
+    let mut v = Recorder::default();
+    t.receive(&command(C::MAV_CMD_REQUEST_MESSAGE, 148.0, 0.0), &s, &mut v);
+    let msgs = tick(&mut t, &s);
+    assert_eq!(
+        acks(&msgs),
+        vec![(C::MAV_CMD_REQUEST_MESSAGE, R::MAV_RESULT_ACCEPTED)]
+    );
+    assert!(msgs
+        .iter()
+        .any(|m| matches!(m, MavMessage::AUTOPILOT_VERSION(_))));
+    // 50 Hz attitude: accepted, and the parameter says so; 1000 Hz: above the frame rate, denied.
+    t.receive(
+        &command(C::MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 20_000.0),
+        &s,
+        &mut v,
+    );
+    assert_eq!(
+        acks(&tick(&mut t, &s)),
+        vec![(C::MAV_CMD_SET_MESSAGE_INTERVAL, R::MAV_RESULT_ACCEPTED)]
+    );
+    assert_eq!(t.tunable().config.telemetry.rates_hz[1], 50.0);
+    t.receive(
+        &command(C::MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 1_000.0),
+        &s,
+        &mut v,
+    );
+    assert_eq!(
+        acks(&tick(&mut t, &s)),
+        vec![(C::MAV_CMD_SET_MESSAGE_INTERVAL, R::MAV_RESULT_DENIED)]
+    );
+    assert_eq!(t.tunable().config.telemetry.rates_hz[1], 50.0);
+    // Off, then back to the configured rate.
+    t.receive(
+        &command(C::MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, -1.0),
+        &s,
+        &mut v,
+    );
+    let _ = tick(&mut t, &s);
+    assert_eq!(t.tunable().config.telemetry.rates_hz[1], 0.0);
+    t.receive(
+        &command(C::MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 0.0),
+        &s,
+        &mut v,
+    );
+    let _ = tick(&mut t, &s);
+    assert_eq!(t.tunable().config.telemetry.rates_hz[1], 10.0);
+    // What we do not do: unsupported (arming is the pilot's switch).
+    t.receive(
+        &command(C::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0),
+        &s,
+        &mut v,
+    );
+    assert_eq!(
+        acks(&tick(&mut t, &s)),
+        vec![(C::MAV_CMD_COMPONENT_ARM_DISARM, R::MAV_RESULT_UNSUPPORTED)]
+    );
+    assert!(v.applied.is_empty());
+}
+
+fn set_point(x: f32, y: f32, z: f32) -> Vec<u8> {
+    use m::PositionTargetTypemask as T;
+    encode(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+        m::SET_POSITION_TARGET_LOCAL_NED_DATA {
+            x,
+            y,
+            z,
+            type_mask: T::all()
+                & !(T::POSITION_TARGET_TYPEMASK_X_IGNORE
+                    | T::POSITION_TARGET_TYPEMASK_Y_IGNORE
+                    | T::POSITION_TARGET_TYPEMASK_Z_IGNORE),
+            target_system: 1,
+            target_component: 1,
+            coordinate_frame: m::MavFrame::MAV_FRAME_LOCAL_NED,
+            ..m::SET_POSITION_TARGET_LOCAL_NED_DATA::DEFAULT
+        },
+    ))
+}
+
+#[test]
+fn the_set_point_moves_only_under_the_controller_and_inside_the_envelope() {
+    let mut t = telemetry();
+    let mut v = Recorder::default();
+    let s = hovering(1.0);
+    for mode in [FlightMode::Manual, FlightMode::Failsafe] {
+        let other = Snapshot {
+            mcu_mode: mode,
+            ..s
+        };
+        t.receive(&set_point(2.0, 1.0, -4.0), &other, &mut v);
+        let msgs = tick(&mut t, &other);
+        assert!(
+            msgs.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(x)
+            if x.text.to_str().unwrap_or("").starts_with("set point refused"))),
+            "{mode:?}"
+        );
+    }
+    // The daemon asked for failsafe (estimate unfit) with the switch in autonomous: refused too.
+    let unfit = Snapshot {
+        command_mode: FlightMode::Failsafe,
+        ..s
+    };
+    t.receive(&set_point(2.0, 1.0, -4.0), &unfit, &mut v);
+    assert!(v.applied.is_empty());
+    assert_eq!(t.stats().setpoints, 0);
+    // Under the controller: applied.
+    t.receive(&set_point(2.0, 1.0, -4.0), &s, &mut v);
+    let msgs = tick(&mut t, &s);
+    assert!(msgs.iter().any(|m| matches!(m, MavMessage::POSITION_TARGET_LOCAL_NED(p) if (p.x, p.y, p.z) == (2.0, 1.0, -4.0))));
+    assert_eq!(
+        v.applied.last().map(|c| c.control.hover_ned_m),
+        Some([2.0, 1.0, -4.0])
+    );
+    // Far away and underground: clamped to half the envelope (15 m) from where it is, 1 m up.
+    t.receive(&set_point(100.0, -2.5, 5.0), &s, &mut v);
+    let p = v
+        .applied
+        .last()
+        .map(|c| c.control.hover_ned_m)
+        .unwrap_or_default();
+    let d = ((p[0] - 1.25).powi(2) + (p[1] + 2.5).powi(2) + (p[2] + 3.0).powi(2)).sqrt();
+    assert!((d - 15.0).abs() < 1e-9 && p[2] <= -1.0, "{p:?}");
+    assert_eq!(t.stats().setpoints, 2);
+    // Position ignored in the mask: refused.
+    let mut velocity_only = set_point(1.0, 1.0, -3.0);
+    velocity_only = {
+        let mut msgs = parse(&velocity_only);
+        let Some((_, MavMessage::SET_POSITION_TARGET_LOCAL_NED(mut d))) = msgs.pop() else {
+            panic!("parsed")
+        };
+        d.type_mask = m::PositionTargetTypemask::all();
+        encode(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(d))
+    };
+    t.receive(&velocity_only, &s, &mut v);
+    assert_eq!(t.stats().setpoints, 2);
+}
+
+#[test]
+fn events_become_statustext_once() {
+    let mut t = telemetry();
+    let s = hovering(1.0);
+    let _ = tick(&mut t, &s);
+    let lost = Snapshot {
+        gps_lost: true,
+        baro_stuck: true,
+        ..hovering(1.1)
+    };
+    let texts = |msgs: Vec<MavMessage>| -> Vec<String> {
+        msgs.iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(x) => Some(
+                    x.text
+                        .to_str()
+                        .unwrap_or("")
+                        .trim_end_matches('\0')
+                        .to_owned(),
+                ),
+                _ => None,
+            })
+            .collect()
+    };
+    let first = texts(tick(&mut t, &lost));
+    assert_eq!(first, vec!["Barometer stuck: excluded", "GPS lost"]);
+    assert!(texts(tick(&mut t, &Snapshot { t_s: 1.2, ..lost })).is_empty());
+    let fs = Snapshot {
+        mcu_mode: FlightMode::Failsafe,
+        t_s: 1.3,
+        ..lost
+    };
+    assert_eq!(
+        texts(tick(&mut t, &fs)),
+        vec!["Failsafe: servos to the pilot", "Autonomous hover off"]
+    );
+}
+
+#[test]
+fn garbage_from_the_ground_costs_nothing_but_itself() {
+    let mut t = telemetry();
+    let s = hovering(1.0);
+    let mut v = Recorder::default();
+    let mut junk: Vec<u8> = (0..=255u8).cycle().take(3000).collect();
+    junk.extend(param_set("LQR_Q_VEL", 2.0));
+    let mut corrupt = param_set("LQR_Q_VEL", 9.0);
+    if let Some(b) = corrupt.get_mut(12) {
+        *b ^= 0xFF;
+    }
+    junk.extend(corrupt);
+    t.receive(&junk, &s, &mut v);
+    // The intact message in the junk is taken, the corrupt one is not.
+    assert_eq!(v.applied.len(), 1);
+    assert_eq!(t.tunable().config.control.q.velocity, 2.0);
+    assert_eq!(t.stats().received, 1);
+}
+
+#[test]
+fn heartbeat_modes() {
+    let hb = |s: &Snapshot| match heartbeat(s) {
+        MavMessage::HEARTBEAT(h) => (h.custom_mode, h.system_status),
+        _ => panic!("heartbeat"),
+    };
+    let mut s = hovering(0.0);
+    s.on_ground = true;
+    s.mcu_mode = FlightMode::Manual;
+    assert_eq!(hb(&s), (0, m::MavState::MAV_STATE_STANDBY));
+    s.on_ground = false;
+    assert_eq!(hb(&s), (0, m::MavState::MAV_STATE_ACTIVE));
+    s.command_mode = FlightMode::Failsafe;
+    assert_eq!(hb(&s), (2, m::MavState::MAV_STATE_CRITICAL));
+}
