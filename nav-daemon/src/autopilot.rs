@@ -60,6 +60,27 @@ impl Autopilot for LqrAutopilot {
             }
         }
     }
+
+    fn retune(&mut self, settings: &Settings) -> Result<(), String> {
+        let Some(mut new) = lqr(settings).map_err(|e| e.to_string())? else {
+            return Err("control is disabled in the new settings".to_owned());
+        };
+        // Bumpless: the new design starts from the widths the old one last commanded (the servos
+        // hold them), and keeps whether the pilot has the servos.
+        new.controller.seed_output(self.controller.last_pwm_us());
+        new.handed_over = self.handed_over;
+        new.last_failsafe = self.last_failsafe;
+        *self = new;
+        Ok(())
+    }
+
+    fn envelope(&self) -> Option<([f64; 3], f64)> {
+        let p = self.controller.hover_point().position_ned;
+        Some((
+            [p.x, p.y, p.z],
+            self.controller.limits().max_position_error_m,
+        ))
+    }
 }
 
 /// Why the autopilot could not be built: the controller's design failed on values the config

@@ -16,4 +16,5 @@ pub mod realtime;
 pub mod replay;
 pub mod run;
 pub mod settings;
+pub mod telemetry;
 pub mod timebase;

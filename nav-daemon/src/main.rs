@@ -99,6 +99,10 @@ enum Command {
         /// Lock all memory pages (needs CAP_IPC_LOCK).
         #[arg(long)]
         mlock: bool,
+        /// MAVLink 2 to a ground station: udpout:HOST:PORT (QGroundControl listens on
+        /// udpout:127.0.0.1:14550) or udpin:HOST:PORT (docs/ground-station.md).
+        #[arg(long, value_parser = heli_config::Endpoint::parse)]
+        mavlink: Option<heli_config::Endpoint>,
     },
 }
 
@@ -206,6 +210,7 @@ fn main() -> ExitCode {
             duration_s,
             realtime,
             mlock,
+            mavlink,
         } => {
             if let Some(priority) = realtime {
                 match nav_daemon::realtime::set_fifo_priority(priority) {
@@ -226,6 +231,7 @@ fn main() -> ExitCode {
                 record,
                 estimate,
                 duration_s,
+                mavlink,
             })
             .map(|summary| log::info!("{summary}"))
             .map_err(|e| e.to_string())

@@ -193,6 +193,8 @@ pub struct Measure {
     stats: MeasureStats,
     /// The GPS week from the multiplexed slot (0 there: not known).
     gps_week: Option<u16>,
+    /// The latest valid barometer read-out (the ground station's SCALED_PRESSURE).
+    last_baro: Option<ms5534::Reading>,
 }
 
 impl Measure {
@@ -206,6 +208,7 @@ impl Measure {
             baro_watch: BaroWatch::default(),
             stats: MeasureStats::default(),
             gps_week: None,
+            last_baro: None,
             cfg,
         }
     }
@@ -223,6 +226,11 @@ impl Measure {
     /// a climb: `Filter::baro_stuck`.)
     pub fn baro_stuck(&self) -> bool {
         self.baro_watch.stuck
+    }
+
+    /// The latest valid barometer read-out (pressure and temperature).
+    pub fn last_baro(&self) -> Option<ms5534::Reading> {
+        self.last_baro
     }
 
     /// The time base (rate of the MCU clock against the IMU's, for reports).
@@ -304,6 +312,7 @@ impl Measure {
             // Only valid read-outs reach the watch, which counts; the filter decides
             // (`heli_ekf::baro_watch`).
             if reading.is_some() {
+                self.last_baro = reading;
                 self.baro_watch.watch((d1, d2), on_ground, &mut self.stats);
             }
             let alt = reading

@@ -33,6 +33,18 @@ pub trait Autopilot {
         dt_s: f64,
         pilot_us: Option<[u16; SERVO_CHANNELS]>,
     ) -> AutopilotOutput;
+
+    /// Takes these settings' controller (a ground station's change: weights, envelope, hover
+    /// point) without a bump, or refuses and keeps the running one (default: not tunable).
+    fn retune(&mut self, settings: &crate::settings::Settings) -> Result<(), String> {
+        let _ = settings;
+        Err("this autopilot cannot be retuned".to_owned())
+    }
+
+    /// The hover point, NED (m), and the envelope's largest distance from it (m), if it has one.
+    fn envelope(&self) -> Option<([f64; 3], f64)> {
+        None
+    }
 }
 
 /// What the loop did with one frame.
@@ -102,6 +114,16 @@ impl NavLoop {
     /// The measurement layer.
     pub fn measure(&self) -> &Measure {
         &self.measure
+    }
+
+    /// The autopilot, if any (a ground station retunes it between frames).
+    pub fn autopilot_mut(&mut self) -> Option<&mut (dyn Autopilot + 'static)> {
+        self.autopilot.as_deref_mut()
+    }
+
+    /// The autopilot, if any.
+    pub fn autopilot(&self) -> Option<&(dyn Autopilot + 'static)> {
+        self.autopilot.as_deref()
     }
 
     /// Counters.

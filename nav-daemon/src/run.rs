@@ -44,6 +44,9 @@ pub struct RunOptions {
     pub estimate: Option<PathBuf>,
     /// Stop after this long.
     pub duration_s: Option<f64>,
+    /// MAVLink 2 to a ground station at this endpoint (over `[telemetry]`; `None` and
+    /// `telemetry.enable = false`: no ground link).
+    pub mavlink: Option<heli_config::Endpoint>,
 }
 
 /// Why the daemon could not run.
@@ -160,6 +163,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
              taken as north; the autopilot will fly on that heading, not the true one"
         );
     }
+    let mut ground = crate::telemetry::open_for_run(&opts.config, opts.mavlink.as_ref())
+        .map_err(|e| RunError::Settings(SettingsError::Config(e)))?;
     let mut nav = NavLoop::new(s.ekf, s.measure, autopilot).with_pedal(s.pedal);
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -255,6 +260,15 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             let us = t0.elapsed().as_micros();
             loop_max_us = loop_max_us.max(us);
             loop_sum_us += us;
+            // After the command went out: the ground link never delays it.
+            if let Some(g) = ground.as_mut() {
+                g.on_frame(
+                    &mut nav,
+                    &frame,
+                    &outcome,
+                    u64::from(decoder.stats().crc_errors),
+                );
+            }
             if let (Some(out), Some(path)) = (estimate.as_mut(), opts.estimate.as_ref()) {
                 writeln!(out, "{}", estimate_csv_row(&nav, &outcome))
                     .map_err(|e| RunError::Io(path.clone(), e))?;
@@ -311,6 +325,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     summary.bytes_dropped = decoder.stats().bytes_dropped;
     summary.measure = nav.measure().stats();
     summary.reinits = *nav.filter().reinit_stats();
+    if let Some(g) = ground.as_ref() {
+        log::info!("ground link: {}", g.stats());
+    }
     if let Some(r) = recorder {
         if let (Ok(mut w), Some(p)) = (r.finish(), record_path.as_ref()) {
             w.flush().map_err(|e| RunError::Io(p.clone(), e))?;

@@ -98,7 +98,7 @@ pub fn shipped() -> Settings {
 }
 
 /// Maps the file's sections onto the loop's pieces.
-fn from_config(cfg: heli_config::DaemonConfig) -> Settings {
+pub fn from_config(cfg: heli_config::DaemonConfig) -> Settings {
     let source_path = cfg.source_path.clone();
     let baro_reference_pa = match cfg.baro.reference {
         heli_config::BaroReference::Pa(pa) => pa,

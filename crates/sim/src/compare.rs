@@ -382,6 +382,7 @@ pub fn compare(
                     world: None,
                     airframe: None,
                     gap: None,
+                    mavlink: None,
                 };
                 let result =
                     fly(&flight, |_| {}).map_err(|e| CompareError::Flight(s, m, e.to_string()))?;

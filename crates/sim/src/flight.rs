@@ -55,6 +55,10 @@ pub struct FlightOptions {
     /// Frames lost on their way to the daemon over a stretch of the flight (a link outage, a
     /// stalled daemon whose backlog is dropped); `None`: every frame arrives.
     pub gap: Option<FrameGap>,
+    /// MAVLink 2 to a ground station from the daemon's loop (`nav_daemon::telemetry`); the flight
+    /// then runs at the wall clock's pace, so that the ground station sees a helicopter in real
+    /// time and its commands reach it in time.
+    pub mavlink: Option<heli_config::Endpoint>,
 }
 
 /// A stretch of simulated time over which no byte of the MCU's frames reaches the daemon (and so
@@ -106,6 +110,7 @@ impl FlightOptions {
             world: None,
             airframe: None,
             gap: None,
+            mavlink: None,
         }
     }
 }
@@ -309,6 +314,20 @@ pub fn fly(
     };
     let mut nav =
         NavLoop::new(settings.ekf, settings.measure, autopilot).with_pedal(settings.pedal);
+    let mut ground = match &opts.mavlink {
+        None => None,
+        Some(endpoint) => {
+            let text =
+                std::fs::read_to_string(&flown).map_err(|e| FlightError::Io(flown.clone(), e))?;
+            let tunable = heli_config::Tunable::parse_str(&text, &flown)
+                .map_err(|e| FlightError::Setup(e.to_string()))?;
+            Some(
+                nav_daemon::telemetry::GroundLink::open(endpoint, tunable)
+                    .map_err(|e| FlightError::Setup(format!("--mavlink {endpoint}: {e}")))?,
+            )
+        }
+    };
+    let wall_start = std::time::Instant::now();
     let mut truth =
         Truth::new(setup.truth).map_err(|e| FlightError::Setup(format!("truth: {e:?}")))?;
     let mut sensors = Sensors::new(setup.sensors.clone(), opts.seed);
@@ -370,6 +389,13 @@ pub fn fly(
     let mut t_ns = 0;
     while t_ns < end_ns {
         t_ns += dt_ns;
+        if ground.is_some() {
+            // At the wall clock's pace (a ground station in the loop).
+            let ahead = std::time::Duration::from_nanos(t_ns).saturating_sub(wall_start.elapsed());
+            if !ahead.is_zero() {
+                std::thread::sleep(ahead);
+            }
+        }
         truth.step(dt_ns as f64 * 1e-9, servo_us);
         history.push_back(TruthSample::of(&truth));
         while history.len() > 3000 {
@@ -481,6 +507,14 @@ pub fn fly(
                     out.link
                         .write(t_send, Source::LinkToMcu, &bytes)
                         .map_err(out.io("link.cap"))?;
+                }
+                if let Some(g) = ground.as_mut() {
+                    g.on_frame(
+                        &mut nav,
+                        &frame,
+                        &outcome,
+                        u64::from(decoder.stats().crc_errors),
+                    );
                 }
                 if gps_frame.is_none() {
                     gps_frame = nav.filter().gps_frame().copied();

@@ -71,6 +71,10 @@ enum Command {
         /// The gap's length, s (with --gap-at-s).
         #[arg(long, requires = "gap_at_s")]
         gap_s: Option<f64>,
+        /// MAVLink 2 from the daemon's loop to a ground station (udpout:HOST:PORT or
+        /// udpin:HOST:PORT); the flight then runs in real time.
+        #[arg(long, value_parser = heli_config::Endpoint::parse)]
+        mavlink: Option<heli_config::Endpoint>,
     },
     /// Fly every scenario with both process models (and PX4 EKF2 beside them with --peer-px4) and
     /// write one markdown table per scenario to OUT/compare.md (the tables of docs/simulation.md).
@@ -193,6 +197,7 @@ fn main() -> ExitCode {
             airframe,
             gap_at_s,
             gap_s,
+            mavlink,
         } => {
             let gap = match (gap_at_s, gap_s) {
                 (Some(at_s), Some(duration_s)) => {
@@ -253,6 +258,7 @@ fn main() -> ExitCode {
                 world: Some(world),
                 airframe,
                 gap,
+                mavlink,
             };
             let result: Result<FlightResult, _> = fly(&opts, |t| progress_bar(t, duration_s));
             eprintln!();

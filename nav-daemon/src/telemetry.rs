@@ -1,0 +1,356 @@
+//! The daemon's ground link: [`heli_telemetry`]'s MAVLink 2 over UDP (`--mavlink udpout:HOST:PORT`
+//! or `udpin:HOST:PORT`, or `[telemetry]`), one call per frame after the command went out.
+//!
+//! The socket is non-blocking: a datagram the kernel refuses (EWOULDBLOCK: the ground is slower
+//! than the stream) is dropped and counted, never waited for, and no telemetry failure reaches the
+//! command path: the command frame is sent before [`GroundLink::on_frame`] runs, and a ground
+//! station's change goes through the loader's rules and the controller's design before it is
+//! taken (`heli_telemetry::Vehicle`). `docs/ground-station.md` has the message table.
+
+use std::io;
+use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+
+use heli_config::{DaemonConfig, Endpoint, Tunable};
+use heli_ekf::filter::Aid;
+use heli_ekf::geodesy::{ecef_to_geodetic, LocalNed};
+use heli_protocol::{Fresh, Mode, MuxId, SensorFrame};
+use heli_telemetry::{
+    FlightMode, GpsRaw, SensorsAbsent, Snapshot, Telemetry, TelemetryStats, Vehicle,
+};
+use nalgebra::Vector3;
+
+use crate::navloop::{FrameOutcome, NavLoop};
+
+/// With no usable GPS solution for this long (16 of the u-blox's 4 Hz solutions), after a first
+/// one, the GPS counts as lost (STATUSTEXT, SYS_STATUS health).
+pub const GPS_LOST_S: f64 = 4.0;
+
+/// Datagrams taken from the ground per frame at most: a flood costs the ground link, not the loop.
+pub const MAX_DATAGRAMS_PER_FRAME: usize = 8;
+
+/// What the ground link counted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GroundStats {
+    /// The telemetry's own counters.
+    pub telemetry: TelemetryStats,
+    /// Datagrams sent.
+    pub sent: u64,
+    /// Datagrams dropped because the socket would have blocked.
+    pub would_block: u64,
+    /// Datagrams not sent for another error (no route, refused).
+    pub send_errors: u64,
+}
+
+impl std::fmt::Display for GroundStats {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "MAVLink {} messages ({} bytes) in {} datagrams, {} dropped (would block), {} send errors; {} received, {} parameters set, {} refused, {} set points",
+            self.telemetry.messages,
+            self.telemetry.bytes,
+            self.sent,
+            self.would_block,
+            self.send_errors,
+            self.telemetry.received,
+            self.telemetry.params_set,
+            self.telemetry.refused,
+            self.telemetry.setpoints
+        )
+    }
+}
+
+/// What the snapshot needs from earlier frames.
+#[derive(Debug, Clone, Default)]
+struct History {
+    mag_t: Option<[f64; 3]>,
+    absent: SensorsAbsent,
+    last_seq: Option<u8>,
+    frames: u64,
+    frames_lost: u64,
+    /// Time of the latest usable GPS solution.
+    last_fix_s: Option<f64>,
+    /// The filter's counters (fused, gated) per source at the start of the window, and the share
+    /// gated over the last whole window.
+    window: Option<(f64, [(u64, u64); 6])>,
+    gated_share: [f64; 6],
+}
+
+/// The UDP ground link.
+pub struct GroundLink {
+    socket: UdpSocket,
+    /// Where datagrams go: the configured host (udpout) or the last sender (udpin).
+    peer: Option<SocketAddr>,
+    udpin: bool,
+    telemetry: Telemetry,
+    history: History,
+    stats: GroundStats,
+}
+
+/// The controller retuned through the loop's autopilot.
+struct Retune<'a> {
+    nav: &'a mut NavLoop,
+}
+
+impl Vehicle for Retune<'_> {
+    fn apply(&mut self, config: &DaemonConfig) -> Result<(), String> {
+        let settings = crate::settings::from_config(config.clone());
+        match self.nav.autopilot_mut() {
+            Some(ap) => ap.retune(&settings),
+            None => Err("no autopilot".to_owned()),
+        }
+    }
+}
+
+impl GroundLink {
+    /// Opens the socket for `endpoint` (`udpout`: an ephemeral port, datagrams to HOST:PORT;
+    /// `udpin`: bound to HOST:PORT, answering the last sender) with the telemetry of `tunable`.
+    pub fn open(endpoint: &Endpoint, tunable: Tunable) -> io::Result<Self> {
+        let resolve = |host: &str, port: u16| {
+            (host, port).to_socket_addrs()?.next().ok_or_else(|| {
+                io::Error::new(io::ErrorKind::NotFound, format!("{host}: no address"))
+            })
+        };
+        let (socket, peer, udpin) = match endpoint {
+            Endpoint::UdpOut { host, port } => {
+                let peer = resolve(host, *port)?;
+                let any: SocketAddr = if peer.is_ipv4() {
+                    ([0, 0, 0, 0], 0).into()
+                } else {
+                    (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+                };
+                (UdpSocket::bind(any)?, Some(peer), false)
+            }
+            Endpoint::UdpIn { host, port } => (UdpSocket::bind(resolve(host, *port)?)?, None, true),
+        };
+        socket.set_nonblocking(true)?;
+        Ok(Self {
+            socket,
+            peer,
+            udpin,
+            telemetry: Telemetry::new(tunable),
+            history: History::default(),
+            stats: GroundStats::default(),
+        })
+    }
+
+    /// The socket's own address (a test's ground station sends there).
+    pub fn local_addr(&self) -> io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> GroundStats {
+        GroundStats {
+            telemetry: self.telemetry.stats(),
+            ..self.stats
+        }
+    }
+
+    /// The configuration as the ground station left it.
+    pub fn tunable(&self) -> &Tunable {
+        self.telemetry.tunable()
+    }
+
+    /// After the loop answered `frame`: takes what the ground sent (at most
+    /// [`MAX_DATAGRAMS_PER_FRAME`]), then sends what is due. `crc_errors`: the link decoder's.
+    pub fn on_frame(
+        &mut self,
+        nav: &mut NavLoop,
+        frame: &SensorFrame,
+        outcome: &FrameOutcome,
+        crc_errors: u64,
+    ) {
+        let snap = self.snapshot(nav, frame, outcome, crc_errors);
+        let mut buf = [0u8; 2048];
+        for _ in 0..MAX_DATAGRAMS_PER_FRAME {
+            match self.socket.recv_from(&mut buf) {
+                Ok((n, from)) => {
+                    if self.udpin || self.peer.is_none() {
+                        self.peer = Some(from);
+                    }
+                    let datagram = buf.get(..n).unwrap_or(&[]);
+                    self.telemetry
+                        .receive(datagram, &snap, &mut Retune { nav: &mut *nav });
+                }
+                // Nothing waiting, or an ICMP "port unreachable" of an earlier datagram (no
+                // ground station yet): nothing to take.
+                Err(_) => break,
+            }
+        }
+        let Some(peer) = self.peer else {
+            // udpin with nobody heard yet: the schedule still runs, the messages go nowhere.
+            self.telemetry.tick(&snap, &mut |_| {});
+            return;
+        };
+        let (socket, stats) = (&self.socket, &mut self.stats);
+        self.telemetry
+            .tick(&snap, &mut |bytes| match socket.send_to(bytes, peer) {
+                Ok(_) => stats.sent += 1,
+                Err(e) if e.kind() == io::ErrorKind::WouldBlock => stats.would_block += 1,
+                Err(_) => stats.send_errors += 1,
+            });
+    }
+
+    fn snapshot(
+        &mut self,
+        nav: &NavLoop,
+        frame: &SensorFrame,
+        outcome: &FrameOutcome,
+        crc_errors: u64,
+    ) -> Snapshot {
+        let input = &outcome.input;
+        let h = &mut self.history;
+        if let Some(last) = h.last_seq {
+            h.frames_lost += u64::from(input.seq.wrapping_sub(last).wrapping_sub(1));
+        }
+        h.last_seq = Some(input.seq);
+        h.frames += 1;
+        if frame.mux.kind() == Some(MuxId::SensorsAbsent) {
+            h.absent = SensorsAbsent::from_bits(frame.mux.value);
+        }
+        for a in &input.aids {
+            if let Aid::Mag(m) = a.aid {
+                h.mag_t = Some([m.x, m.y, m.z]);
+            }
+            if let Aid::Gps { fix_ok: true, .. } = a.aid {
+                h.last_fix_s = Some(input.t_s);
+            }
+        }
+        let f = nav.filter();
+        // The gated share of each source over windows of 1 s.
+        let counts: [(u64, u64); 6] =
+            core::array::from_fn(|k| f.stats().get(k).map_or((0, 0), |s| (s.fused, s.gated)));
+        match h.window {
+            Some((t0, before)) if input.t_s - t0 >= 1.0 => {
+                h.gated_share = core::array::from_fn(|k| {
+                    let (f1, g1) = counts.get(k).copied().unwrap_or_default();
+                    let (f0, g0) = before.get(k).copied().unwrap_or_default();
+                    let (df, dg) = (f1.saturating_sub(f0), g1.saturating_sub(g0));
+                    if df + dg == 0 {
+                        0.0
+                    } else {
+                        dg as f64 / (df + dg) as f64
+                    }
+                });
+                h.window = Some((input.t_s, counts));
+            }
+            None => h.window = Some((input.t_s, counts)),
+            _ => {}
+        }
+        let x = f.state();
+        let q = x.quaternion();
+        let (roll, pitch, yaw) = q.euler_angles();
+        let pos = x.position();
+        let vel = x.velocity_ned();
+        let rates = x.rates();
+        let global = f.gps_frame().map(|frame| {
+            let g = ecef_to_geodetic(frame.to_ecef(pos));
+            [g.lat_rad.to_degrees(), g.lon_rad.to_degrees(), g.h_m]
+        });
+        let gps = frame
+            .fresh
+            .contains(Fresh::GPS_VALID)
+            .then(|| gps_raw(frame))
+            .flatten();
+        let mode = |m: Mode| match m {
+            Mode::Manual => FlightMode::Manual,
+            Mode::Autonomous => FlightMode::AutonomousHover,
+            Mode::Failsafe => FlightMode::Failsafe,
+        };
+        let command_mode = outcome.command.map_or(FlightMode::Manual, |c| mode(c.mode));
+        let servo_us = match (input.mode, outcome.command) {
+            (Mode::Autonomous, Some(c)) => c.servo_us,
+            _ => core::array::from_fn(|k| input.pilot_pwm_us.get(k).copied().unwrap_or(0)),
+        };
+        let envelope = nav.autopilot().and_then(|a| a.envelope());
+        Snapshot {
+            t_s: input.t_s,
+            mcu_mode: mode(input.mode),
+            command_mode,
+            on_ground: input.on_ground,
+            healthy: f.healthy(),
+            initialized: f.initialized(),
+            heading_known: f.heading_known(),
+            q: [q.w, q.i, q.j, q.k],
+            euler_rad: [roll, pitch, yaw],
+            rates_radps: [rates.x, rates.y, rates.z],
+            position_ned_m: [pos.x, pos.y, pos.z],
+            velocity_ned_mps: [vel.x, vel.y, vel.z],
+            global,
+            sigma_position_m: f.ned_sigmas().position_m,
+            gps,
+            baro: nav
+                .measure()
+                .last_baro()
+                .map(|r| (r.pressure_pa(), r.temperature_c())),
+            accel_mps2: input
+                .imu
+                .map(|i| [i.f_b_mps2.x, i.f_b_mps2.y, i.f_b_mps2.z]),
+            gyro_radps: input
+                .imu
+                .map(|i| [i.omega_b_radps.x, i.omega_b_radps.y, i.omega_b_radps.z]),
+            mag_t: h.mag_t,
+            servo_us,
+            pilot_us: input.pilot_pwm_us,
+            absent: h.absent,
+            baro_stuck: f.baro_stuck(),
+            gyro_stuck: f.gyro_stuck(),
+            gps_lost: h.last_fix_s.is_some_and(|t| input.t_s - t > GPS_LOST_S),
+            gated_share: h.gated_share,
+            frames: h.frames,
+            frames_lost: h.frames_lost,
+            crc_errors,
+            hover_ned_m: envelope.map(|e| e.0),
+            max_distance_m: envelope.map_or(0.0, |e| e.1),
+        }
+    }
+}
+
+/// The frame's NAV-SOL as latitude, longitude, height, ground speed and course.
+fn gps_raw(frame: &SensorFrame) -> Option<GpsRaw> {
+    let g = &frame.gps;
+    let cm = |v: [i32; 3]| Vector3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2])) * 0.01;
+    let ecef = cm(g.ecef_cm);
+    if ecef.norm() < 1e6 {
+        return None; // no solution yet (zeros)
+    }
+    let geo = ecef_to_geodetic(ecef);
+    let v = LocalNed::new(ecef).velocity(cm(g.ecef_vel_cmps));
+    Some(GpsRaw {
+        lat_deg: geo.lat_rad.to_degrees(),
+        lon_deg: geo.lon_rad.to_degrees(),
+        alt_m: geo.h_m,
+        ground_speed_mps: v.x.hypot(v.y),
+        course_deg: v.y.atan2(v.x).to_degrees().rem_euclid(360.0),
+        fix: g.fix,
+        fix_ok: g.flags & heli_sensors::ubx::flags::GPS_FIX_OK != 0,
+        num_sv: g.num_sv,
+        p_acc_m: f64::from(g.p_acc_cm) * 0.01,
+    })
+}
+
+/// The ground link of `nav-daemon run`: `--mavlink`'s endpoint, else `[telemetry]`'s when enabled,
+/// else none. The configuration is the run's (`configs`, or the shipped file).
+pub fn open_for_run(
+    configs: &[std::path::PathBuf],
+    mavlink: Option<&Endpoint>,
+) -> Result<Option<GroundLink>, String> {
+    let tunable = match configs {
+        [] => Tunable::parse_str(
+            crate::settings::shipped_text(),
+            std::path::Path::new("config/paper-heli.toml"),
+        ),
+        layers => Tunable::load_layers(layers),
+    }
+    .map_err(|e| e.to_string())?;
+    let t = &tunable.config.telemetry;
+    let endpoint = match (mavlink, t.enable) {
+        (Some(e), _) => e.clone(),
+        (None, true) => t.endpoint.clone(),
+        (None, false) => return Ok(None),
+    };
+    let link =
+        GroundLink::open(&endpoint, tunable).map_err(|e| format!("--mavlink {endpoint}: {e}"))?;
+    log::info!("MAVLink 2 ground link {endpoint}");
+    Ok(Some(link))
+}
