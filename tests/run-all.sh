@@ -84,6 +84,11 @@ fuzz_seconds=${FUZZ_SECONDS:-10}
     done
 )
 
+step "ground station (issue 14): pymavlink against heli-sim fly --mavlink (3 seeds) and nav-daemon run on a pty"
+# pymavlink from PyPI, the MAVLink 2 client every ground station script uses; ~45 s (real time).
+python3 -c "import pymavlink" >/dev/null 2>&1 || python3 -m pip install -q pymavlink
+python3 tests/mavlink/ground_station.py
+
 step "servo failover under QEMU (issue 12, finding 7): the main loop hangs, the pilot gets the servos"
 bash firmware-mcu/board/stall-check.sh 2>&1 | grep -E '^(stall-check|warning|error)'
 
