@@ -1,0 +1,101 @@
+//! The ground link on the bundled link sample: every frame answered first, the MAVLink datagrams
+//! out on a local UDP socket, and what the link costs the loop (printed: docs/ground-station.md).
+
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
+
+use heli_config::{Endpoint, Tunable};
+use heli_protocol::{SensorFrame, StreamDecoder};
+use nav_daemon::navloop::NavLoop;
+use nav_daemon::telemetry::GroundLink;
+
+const SAMPLE: &[u8] = include_bytes!("../../tests/data/sample-link.bin");
+
+fn shipped_tunable() -> Tunable {
+    Tunable::parse_str(
+        nav_daemon::settings::shipped_text(),
+        std::path::Path::new("config/paper-heli.toml"),
+    )
+    .expect("shipped")
+}
+
+#[test]
+fn the_sample_streams_to_a_ground_station_and_costs_the_loop_little() {
+    let ground = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    ground
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .expect("timeout");
+    let port = ground.local_addr().expect("addr").port();
+    let endpoint = Endpoint::parse(&format!("udpout:127.0.0.1:{port}")).expect("endpoint");
+    let mut link = GroundLink::open(&endpoint, shipped_tunable()).expect("open");
+    let s = nav_daemon::settings::shipped();
+    let autopilot = nav_daemon::autopilot::from_settings(&s).expect("design");
+    let mut nav = NavLoop::new(s.ekf.clone(), s.measure, autopilot).with_pedal(s.pedal);
+    let frames: Vec<SensorFrame> = StreamDecoder::<SensorFrame>::new()
+        .feed(SAMPLE)
+        .filter_map(Result::ok)
+        .collect();
+    let mut worst = Duration::ZERO;
+    let mut total = Duration::ZERO;
+    for frame in &frames {
+        let outcome = nav.on_frame(frame);
+        assert!(outcome.command.is_some(), "every frame is answered");
+        let t0 = Instant::now();
+        link.on_frame(&mut nav, frame, &outcome, 0);
+        let dt = t0.elapsed();
+        worst = worst.max(dt);
+        total += dt;
+    }
+    let stats = link.stats();
+    // 148 frames, 2 s: two heartbeats and ~20 of each 10 Hz stream.
+    assert!(stats.sent > 150, "{stats}");
+    assert_eq!(stats.would_block + stats.send_errors, 0, "{stats}");
+    let mut buf = [0u8; 512];
+    let mut received = 0;
+    while let Ok(n) = ground.recv(&mut buf) {
+        assert_eq!(buf.first(), Some(&0xFD), "a MAVLink 2 packet");
+        assert!(n >= 12);
+        received += 1;
+    }
+    assert_eq!(received, stats.sent, "{stats}");
+    // The controller's re-design on a parameter change (a ground station's PARAM_SET).
+    let t0 = Instant::now();
+    nav.autopilot_mut()
+        .expect("autopilot")
+        .retune(&s)
+        .expect("the shipped design");
+    let retune = t0.elapsed();
+    println!(
+        "ground link: {} datagrams, {} bytes for {} frames; {:.1} µs mean, {:.1} µs worst per frame; retune {:.2} ms",
+        stats.sent,
+        stats.telemetry.bytes,
+        frames.len(),
+        total.as_secs_f64() * 1e6 / frames.len() as f64,
+        worst.as_secs_f64() * 1e6,
+        retune.as_secs_f64() * 1e3
+    );
+}
+
+#[test]
+fn no_ground_station_listening_costs_nothing_but_counted_errors() {
+    // A port nobody listens on: the kernel refuses (ICMP), the link counts, the loop goes on.
+    let free = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let port = free.local_addr().expect("addr").port();
+    drop(free);
+    let endpoint = Endpoint::parse(&format!("udpout:127.0.0.1:{port}")).expect("endpoint");
+    let mut link = GroundLink::open(&endpoint, shipped_tunable()).expect("open");
+    let s = nav_daemon::settings::shipped();
+    let mut nav = NavLoop::new(s.ekf, s.measure, None);
+    let frames: Vec<SensorFrame> = StreamDecoder::<SensorFrame>::new()
+        .feed(SAMPLE)
+        .filter_map(Result::ok)
+        .collect();
+    let t0 = Instant::now();
+    for frame in &frames {
+        let outcome = nav.on_frame(frame);
+        link.on_frame(&mut nav, frame, &outcome, 0);
+    }
+    assert!(t0.elapsed() < Duration::from_secs(5));
+    let stats = link.stats();
+    assert!(stats.telemetry.messages > 150, "{stats}");
+}
