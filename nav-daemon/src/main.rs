@@ -103,6 +103,10 @@ enum Command {
         /// udpout:127.0.0.1:14550) or udpin:HOST:PORT (docs/ground-station.md).
         #[arg(long, value_parser = heli_config::Endpoint::parse)]
         mavlink: Option<heli_config::Endpoint>,
+        /// Where a ground station's "write parameters" (MAV_CMD_PREFLIGHT_STORAGE) saves the
+        /// configuration as it left it, one TOML file for --config (default: refused).
+        #[arg(long)]
+        mavlink_save: Option<PathBuf>,
     },
 }
 
@@ -211,6 +215,7 @@ fn main() -> ExitCode {
             realtime,
             mlock,
             mavlink,
+            mavlink_save,
         } => {
             if let Some(priority) = realtime {
                 match nav_daemon::realtime::set_fifo_priority(priority) {
@@ -232,6 +237,7 @@ fn main() -> ExitCode {
                 estimate,
                 duration_s,
                 mavlink,
+                mavlink_save,
             })
             .map(|summary| log::info!("{summary}"))
             .map_err(|e| e.to_string())

@@ -47,6 +47,8 @@ pub struct RunOptions {
     /// MAVLink 2 to a ground station at this endpoint (over `[telemetry]`; `None` and
     /// `telemetry.enable = false`: no ground link).
     pub mavlink: Option<heli_config::Endpoint>,
+    /// Where a ground station's MAV_CMD_PREFLIGHT_STORAGE writes the parameters (none: refused).
+    pub mavlink_save: Option<PathBuf>,
 }
 
 /// Why the daemon could not run.
@@ -163,8 +165,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
              taken as north; the autopilot will fly on that heading, not the true one"
         );
     }
-    let mut ground = crate::telemetry::open_for_run(&opts.config, opts.mavlink.as_ref())
-        .map_err(|e| RunError::Settings(SettingsError::Config(e)))?;
+    let mut ground = crate::telemetry::open_for_run(
+        &opts.config,
+        opts.mavlink.as_ref(),
+        opts.mavlink_save.as_deref(),
+    )
+    .map_err(|e| RunError::Settings(SettingsError::Config(e)))?;
     let mut nav = NavLoop::new(s.ekf, s.measure, autopilot).with_pedal(s.pedal);
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

@@ -84,6 +84,10 @@ pub struct GroundLink {
     telemetry: Telemetry,
     history: History,
     stats: GroundStats,
+    /// Where a ground station's write-back goes, and the outcome of the one under way (written by
+    /// a thread of its own: a slow disk never holds the loop).
+    save: Option<std::path::PathBuf>,
+    saving: Option<std::sync::mpsc::Receiver<Result<std::path::PathBuf, String>>>,
 }
 
 /// The controller retuned through the loop's autopilot.
@@ -130,7 +134,53 @@ impl GroundLink {
             telemetry: Telemetry::new(tunable),
             history: History::default(),
             stats: GroundStats::default(),
+            save: None,
+            saving: None,
         })
+    }
+
+    /// Lets the ground write the parameters to `path` (MAV_CMD_PREFLIGHT_STORAGE): the whole
+    /// configuration as it left it, one TOML file that `--config` loads (comments are not kept).
+    pub fn with_save(mut self, path: Option<std::path::PathBuf>) -> Self {
+        self.telemetry.allow_store(path.is_some());
+        self.save = path;
+        self
+    }
+
+    /// A write-back asked by the ground: written to a temporary file beside the target and renamed
+    /// over it (never a half-written file), on a thread of its own; its outcome is a STATUSTEXT.
+    fn store(&mut self) {
+        if let Some(rx) = &self.saving {
+            match rx.try_recv() {
+                Ok(Ok(path)) => {
+                    log::info!("ground station: parameters written to {}", path.display());
+                    self.telemetry.notice(false, "parameters written");
+                    self.saving = None;
+                }
+                Ok(Err(e)) => {
+                    log::warn!("ground station: parameters not written: {e}");
+                    self.telemetry
+                        .notice(true, "parameters not written (see the log)");
+                    self.saving = None;
+                }
+                Err(std::sync::mpsc::TryRecvError::Empty) => return,
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => self.saving = None,
+            }
+        }
+        let (Some(text), Some(path)) = (self.telemetry.take_store_request(), self.save.clone())
+        else {
+            return;
+        };
+        let (tx, rx) = std::sync::mpsc::channel();
+        self.saving = Some(rx);
+        std::thread::spawn(move || {
+            let tmp = path.with_extension("toml.tmp");
+            let result = std::fs::write(&tmp, text)
+                .and_then(|()| std::fs::rename(&tmp, &path))
+                .map(|()| path.clone())
+                .map_err(|e| format!("{}: {e}", path.display()));
+            let _ = tx.send(result);
+        });
     }
 
     /// The socket's own address (a test's ground station sends there).
@@ -177,6 +227,7 @@ impl GroundLink {
                 Err(_) => break,
             }
         }
+        self.store();
         let Some(peer) = self.peer else {
             // udpin with nobody heard yet: the schedule still runs, the messages go nowhere.
             self.telemetry.tick(&snap, &mut |_| {});
@@ -334,6 +385,7 @@ fn gps_raw(frame: &SensorFrame) -> Option<GpsRaw> {
 pub fn open_for_run(
     configs: &[std::path::PathBuf],
     mavlink: Option<&Endpoint>,
+    save: Option<&std::path::Path>,
 ) -> Result<Option<GroundLink>, String> {
     let tunable = match configs {
         [] => Tunable::parse_str(
@@ -349,8 +401,9 @@ pub fn open_for_run(
         (None, true) => t.endpoint.clone(),
         (None, false) => return Ok(None),
     };
-    let link =
-        GroundLink::open(&endpoint, tunable).map_err(|e| format!("--mavlink {endpoint}: {e}"))?;
+    let link = GroundLink::open(&endpoint, tunable)
+        .map_err(|e| format!("--mavlink {endpoint}: {e}"))?
+        .with_save(save.map(std::path::Path::to_path_buf));
     log::info!("MAVLink 2 ground link {endpoint}");
     Ok(Some(link))
 }

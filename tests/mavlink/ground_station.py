@@ -14,9 +14,10 @@
    1 m east: the estimate goes there (within 0.3 m, mean of the last 3 s) and the true helicopter
    moves at least half as far along the asked move (the truth also moves with the GPS's own slow
    error, which no filter sees: 0.7-1.3 m over the 14 s measured, docs/ground-station.md).
-2. `nav-daemon run --port PTY --mavlink ...`: a flight's recorded sensor frames (link.cap) fed into
-   a pty at their recorded pace; the same heartbeat, rate, value and parameter checks against the
-   daemon's --estimate CSV.
+2. `nav-daemon run --port PTY --mavlink ... --mavlink-save FILE`: a flight's recorded sensor frames
+   (link.cap) fed into a pty at their recorded pace; the same heartbeat, rate, value and parameter
+   checks against the daemon's --estimate CSV, and the parameters written on request
+   (MAV_CMD_PREFLIGHT_STORAGE) to a file that holds the change and loads.
 
 The last line is 'N passed, M failed'; exit status 0 when nothing failed.
 """
@@ -220,6 +221,29 @@ def param_checks(res, name, gs):
               bool(ack) and ack[0][1].result == mavutil.mavlink.MAV_RESULT_ACCEPTED and bool(ver))
 
 
+def store_check(res, name, gs, saved):
+    """MAV_CMD_PREFLIGHT_STORAGE (write): the configuration as the ground left it, in a file the
+    daemon's loader takes (CTL_MAX_TILT set to 25 by param_checks)."""
+    since = gs.count()
+    gs.conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_PREFLIGHT_STORAGE, 0, 1, 0, 0, 0, 0, 0, 0)
+    ack = gs.wait(lambda: gs.of("COMMAND_ACK", since), 5)
+    done = gs.wait(lambda: [m for _, m in gs.of("STATUSTEXT", since) if "parameters" in m.text], 5)
+    res.check(f"{name}: parameters written on request",
+              bool(ack) and ack[0][1].result == mavutil.mavlink.MAV_RESULT_ACCEPTED
+              and bool(done) and done[0].text == "parameters written", f"{done[0].text if done else None!r}")
+    try:
+        import tomllib
+        with open(saved, "rb") as f:
+            tilt = tomllib.load(f)["control"]["max_tilt_deg"]
+    except (OSError, KeyError, ValueError) as e:
+        tilt = repr(e)
+    loads = subprocess.run([DAEMON, "replay", os.path.join(ROOT, "tests", "data", "sample-link.bin"),
+                            "--config", saved, "--estimate", os.devnull],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    res.check(f"{name}: the written file holds the change and loads", tilt == 25.0 and loads.returncode == 0,
+              f"max_tilt_deg {tilt}, replay --config exit {loads.returncode}")
+
+
 def interval_check(res, name, gs):
     """SCALED_PRESSURE to 2 Hz by MAV_CMD_SET_MESSAGE_INTERVAL; its rate over the next 6 s."""
     c = gs.conn
@@ -329,8 +353,10 @@ def pty_case(res, keep, duration_s):
     port = free_port()
     gs = GroundStation(port)
     est_path = os.path.join(out, "daemon-estimate.csv")
+    saved = os.path.join(out, "saved.toml")
     proc = subprocess.Popen([DAEMON, "run", "--port", os.ttyname(slave), "--config", os.path.join(out, "daemon.toml"),
-                             "--estimate", est_path, "--mavlink", f"udpout:127.0.0.1:{port}"],
+                             "--estimate", est_path, "--mavlink", f"udpout:127.0.0.1:{port}",
+                             "--mavlink-save", saved],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "RUST_LOG": "info"})
     log = []
     drain = threading.Thread(target=lambda: log.extend(proc.stderr), daemon=True)
@@ -350,7 +376,8 @@ def pty_case(res, keep, duration_s):
             os.write(master, payload)
             if not checked and t_ns * 1e-9 > 4.0:
                 checked = True
-                threading.Thread(target=param_checks, args=(res, name, gs), daemon=True).start()
+                threading.Thread(target=lambda: (param_checks(res, name, gs), store_check(res, name, gs, saved)),
+                                 daemon=True).start()
         time.sleep(0.5)
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=20)

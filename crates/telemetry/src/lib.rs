@@ -126,6 +126,10 @@ pub struct Telemetry {
     stats: TelemetryStats,
     /// Link counters at the previous SYS_STATUS, for its drop rate over the interval.
     last_link: (u64, u64),
+    /// Whether the daemon has a file to write the parameters to (MAV_CMD_PREFLIGHT_STORAGE).
+    store_allowed: bool,
+    /// The configuration to write, asked by the ground and not yet taken by the daemon.
+    store_request: Option<String>,
 }
 
 impl Telemetry {
@@ -147,6 +151,8 @@ impl Telemetry {
             conditions: None,
             stats: TelemetryStats::default(),
             last_link: (0, 0),
+            store_allowed: false,
+            store_request: None,
         };
         out.reschedule();
         out
@@ -160,6 +166,27 @@ impl Telemetry {
     /// Counters.
     pub fn stats(&self) -> TelemetryStats {
         self.stats
+    }
+
+    /// Whether MAV_CMD_PREFLIGHT_STORAGE may ask for a write-back (the daemon has a file for it).
+    pub fn allow_store(&mut self, allowed: bool) {
+        self.store_allowed = allowed;
+    }
+
+    /// The configuration as the ground left it, as one TOML file, when the ground asked for it to
+    /// be written (MAV_CMD_PREFLIGHT_STORAGE, param1 = 1) since the last call.
+    pub fn take_store_request(&mut self) -> Option<String> {
+        self.store_request.take()
+    }
+
+    /// A STATUSTEXT from the daemon at the next tick (what became of a write-back).
+    pub fn notice(&mut self, error: bool, text: &str) {
+        let severity = if error {
+            m::MavSeverity::MAV_SEVERITY_ERROR
+        } else {
+            m::MavSeverity::MAV_SEVERITY_INFO
+        };
+        self.outbox.push_back(statustext(severity, text));
     }
 
     /// Each stream's interval from the configuration's rates (a changed rate takes effect from
@@ -561,6 +588,17 @@ impl Telemetry {
             C::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 self.outbox.push_back(autopilot_version());
                 R::MAV_RESULT_ACCEPTED
+            }
+            // Write the parameters to the daemon's file (param1 = 1); reading them back from it
+            // (0) is a restart's job.
+            C::MAV_CMD_PREFLIGHT_STORAGE if c.param1 == 1.0 => {
+                if self.store_allowed {
+                    self.store_request = Some(self.tunable.to_toml_string());
+                    R::MAV_RESULT_ACCEPTED
+                } else {
+                    self.refused("no file to write the parameters to");
+                    R::MAV_RESULT_DENIED
+                }
             }
             C::MAV_CMD_SET_MESSAGE_INTERVAL => {
                 let id = c.param1 as u32;

@@ -497,3 +497,35 @@ fn heartbeat_modes() {
     s.command_mode = FlightMode::Failsafe;
     assert_eq!(hb(&s), (2, m::MavState::MAV_STATE_CRITICAL));
 }
+
+#[test]
+fn a_write_back_is_asked_only_where_the_daemon_has_a_file() {
+    use m::MavCmd as C;
+    use m::MavResult as R;
+    let mut t = telemetry();
+    let s = hovering(1.0);
+    let mut v = Recorder::default();
+    t.receive(&command(C::MAV_CMD_PREFLIGHT_STORAGE, 1.0, 0.0), &s, &mut v);
+    assert_eq!(
+        acks(&tick(&mut t, &s)),
+        vec![(C::MAV_CMD_PREFLIGHT_STORAGE, R::MAV_RESULT_DENIED)]
+    );
+    assert!(t.take_store_request().is_none());
+    t.allow_store(true);
+    t.receive(&param_set("LQR_Q_POS", 3.0), &s, &mut v);
+    t.receive(&command(C::MAV_CMD_PREFLIGHT_STORAGE, 1.0, 0.0), &s, &mut v);
+    let msgs = tick(&mut t, &s);
+    assert!(acks(&msgs).contains(&(C::MAV_CMD_PREFLIGHT_STORAGE, R::MAV_RESULT_ACCEPTED)));
+    let text = t.take_store_request().expect("asked");
+    // What is written loads, by the loader, to the configuration as the ground left it.
+    let back = Tunable::parse_str(&text, Path::new("saved.toml")).expect("loads");
+    assert_eq!(back.config.control.q.position, 3.0);
+    assert_eq!(back.config.control, t.tunable().config.control);
+    assert!(t.take_store_request().is_none(), "once");
+    // Reading back from storage is a restart's job.
+    t.receive(&command(C::MAV_CMD_PREFLIGHT_STORAGE, 0.0, 0.0), &s, &mut v);
+    assert_eq!(
+        acks(&tick(&mut t, &s)),
+        vec![(C::MAV_CMD_PREFLIGHT_STORAGE, R::MAV_RESULT_UNSUPPORTED)]
+    );
+}
