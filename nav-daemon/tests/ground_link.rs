@@ -77,8 +77,8 @@ fn the_sample_streams_to_a_ground_station_and_costs_the_loop_little() {
 }
 
 #[test]
-fn no_ground_station_listening_costs_nothing_but_counted_errors() {
-    // A port nobody listens on: the kernel refuses (ICMP), the link counts, the loop goes on.
+fn no_ground_station_listening_costs_the_loop_nothing() {
+    // A port nobody listens on: the datagrams go nowhere, the loop goes on.
     let free = UdpSocket::bind("127.0.0.1:0").expect("bind");
     let port = free.local_addr().expect("addr").port();
     drop(free);

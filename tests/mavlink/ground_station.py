@@ -17,7 +17,9 @@
 2. `nav-daemon run --port PTY --mavlink ... --mavlink-save FILE`: a flight's recorded sensor frames
    (link.cap) fed into a pty at their recorded pace; the same heartbeat, rate, value and parameter
    checks against the daemon's --estimate CSV, and the parameters written on request
-   (MAV_CMD_PREFLIGHT_STORAGE) to a file that holds the change and loads.
+   (MAV_CMD_PREFLIGHT_STORAGE) to a file that holds the change and loads. A second daemon without
+   the ground link takes the same frames at the same time: the command latency (frame's last byte
+   written to its command's last byte read, matched by seq) of both, the medians within 0.5 ms.
 
 The last line is 'N passed, M failed'; exit status 0 when nothing failed.
 """
@@ -342,54 +344,125 @@ def capture_records(path):
     return out
 
 
-def pty_case(res, keep, duration_s):
-    name = "nav-daemon run on a pty"
-    out = os.path.join(keep, "pty")
-    subprocess.run([SIM, "fly", "--scenario", "hover", "--duration", str(duration_s), "--seed", "5", "--out", out],
-                   check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    records = capture_records(os.path.join(out, "link.cap"))
+def percentile(values, q):
+    v = sorted(values)
+    return v[min(len(v) - 1, int(q * len(v)))] if v else math.nan
+
+
+def feed_pty(master, records, on_time=None):
+    """Writes the MCU → board records at their recorded pace; returns the command latencies, s:
+    from a sensor frame's last byte written to its command's last byte read (matched by seq)."""
+    sent_at, latencies = {}, []
+    start = time.monotonic()
+    written = bytearray()
+    back = bytearray()
+
+    def read_back():
+        back.extend(os.read(master, 65536))
+        while len(back) >= 21:
+            k = back.find(b"\xc3\x3c")
+            if k < 0:
+                del back[:-1]
+                return
+            del back[:k]
+            if len(back) < 21:
+                return
+            t = sent_at.pop(back[3], None)
+            if t is not None:
+                latencies.append(time.monotonic() - t)
+            del back[:21]
+
+    for t_ns, payload in records:
+        while True:
+            ahead = t_ns * 1e-9 - (time.monotonic() - start)
+            if ahead <= 0:
+                break
+            r, _, _ = select.select([master], [], [], min(ahead, 0.01))
+            if r:
+                read_back()
+        os.write(master, payload)
+        before = len(written) // 116
+        written.extend(payload)
+        if len(written) // 116 > before:
+            frame = written[(len(written) // 116 - 1) * 116:]
+            sent_at[frame[3]] = time.monotonic()
+        if on_time:
+            on_time(t_ns * 1e-9)
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        r, _, _ = select.select([master], [], [], 0.05)
+        if r:
+            read_back()
+    return latencies
+
+
+def pty_case(res, keep, records, out, telemetry, latency):
+    name = "nav-daemon run on a pty" + ("" if telemetry else " (no telemetry)")
     master, slave = pty.openpty()
     tty.setraw(slave)
     port = free_port()
-    gs = GroundStation(port)
-    est_path = os.path.join(out, "daemon-estimate.csv")
+    gs = GroundStation(port) if telemetry else None
+    tag = "mavlink" if telemetry else "plain"
+    est_path = os.path.join(out, f"daemon-estimate-{tag}.csv")
     saved = os.path.join(out, "saved.toml")
-    proc = subprocess.Popen([DAEMON, "run", "--port", os.ttyname(slave), "--config", os.path.join(out, "daemon.toml"),
-                             "--estimate", est_path, "--mavlink", f"udpout:127.0.0.1:{port}",
-                             "--mavlink-save", saved],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "RUST_LOG": "info"})
+    cmd = [DAEMON, "run", "--port", os.ttyname(slave), "--config", os.path.join(out, "daemon.toml"),
+           "--estimate", est_path]
+    if telemetry:
+        cmd += ["--mavlink", f"udpout:127.0.0.1:{port}", "--mavlink-save", saved]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, "RUST_LOG": "info"})
     log = []
     drain = threading.Thread(target=lambda: log.extend(proc.stderr), daemon=True)
     drain.start()
+    started = []
+
+    def on_time(t_s):
+        if telemetry and not started and t_s > 4.0:
+            started.append(True)
+            threading.Thread(target=lambda: (param_checks(res, name, gs), store_check(res, name, gs, saved)),
+                             daemon=True).start()
+
     try:
         time.sleep(0.3)
-        start = time.monotonic()
-        checked = False
-        for t_ns, payload in records:
-            while True:
-                ahead = t_ns * 1e-9 - (time.monotonic() - start)
-                if ahead <= 0:
-                    break
-                r, _, _ = select.select([master], [], [], min(ahead, 0.01))
-                if r:
-                    os.read(master, 65536)
-            os.write(master, payload)
-            if not checked and t_ns * 1e-9 > 4.0:
-                checked = True
-                threading.Thread(target=lambda: (param_checks(res, name, gs), store_check(res, name, gs, saved)),
-                                 daemon=True).start()
-        time.sleep(0.5)
+        latency[tag] = feed_pty(master, records, on_time)
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=20)
     finally:
         if proc.poll() is None:
             proc.kill()
-        gs.close()
+        if gs:
+            gs.close()
         drain.join(timeout=2)
+        os.close(master)
+        os.close(slave)
+    if not telemetry:
+        return
     text = b"".join(log).decode(errors="replace")
     summary = [line for line in text.splitlines() if "ground link:" in line]
     res.check(f"{name}: the daemon's summary counts the ground link", bool(summary), summary[-1] if summary else text[-500:])
     check_streams(res, name, gs, read_csv(est_path))
+
+
+def pty_cases(res, keep, duration_s):
+    """The same recorded flight into two daemons at once, with and without the ground link: the
+    ground link's checks, and the command latency of both."""
+    out = os.path.join(keep, "pty")
+    subprocess.run([SIM, "fly", "--scenario", "hover", "--duration", str(duration_s), "--seed", "5", "--out", out],
+                   check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    records = capture_records(os.path.join(out, "link.cap"))
+    latency = {}
+    jobs = [threading.Thread(target=pty_case, args=(res, keep, records, out, t, latency)) for t in (True, False)]
+    for j in jobs:
+        j.start()
+    for j in jobs:
+        j.join()
+    lat = {k: (percentile(v, 0.5) * 1e3, percentile(v, 0.99) * 1e3, len(v)) for k, v in latency.items()}
+    with_, without = lat.get("mavlink"), lat.get("plain")
+    ok = bool(with_ and without) and with_[2] > 1000 and without[2] > 1000 and with_[0] <= without[0] + 0.5
+    res.check("nav-daemon run on a pty: command latency with the ground link as without (median within 0.5 ms)", ok,
+              f"with: p50 {with_[0]:.2f} ms, p99 {with_[1]:.2f} ms ({with_[2]} commands); "
+              f"without: p50 {without[0]:.2f} ms, p99 {without[1]:.2f} ms ({without[2]} commands)"
+              if with_ and without else str(lat))
 
 
 def main():
@@ -405,7 +478,7 @@ def main():
     res = Results()
     t0 = time.monotonic()
     jobs = [threading.Thread(target=fly_case, args=(res, int(s), keep, args.duration_s)) for s in args.seeds.split(",")]
-    jobs.append(threading.Thread(target=pty_case, args=(res, keep, 25.0)))
+    jobs.append(threading.Thread(target=pty_cases, args=(res, keep, 25.0)))
     for j in jobs:
         j.start()
     for j in jobs:
