@@ -130,6 +130,9 @@ pub struct Telemetry {
     store_allowed: bool,
     /// The configuration to write, asked by the ground and not yet taken by the daemon.
     store_request: Option<String>,
+    /// A controller change was applied since the last tick: the next waits for the next frame
+    /// (each re-design takes about 2 ms; a burst of them must not hold the loop).
+    applied_since_tick: bool,
 }
 
 impl Telemetry {
@@ -153,6 +156,7 @@ impl Telemetry {
             last_link: (0, 0),
             store_allowed: false,
             store_request: None,
+            applied_since_tick: false,
         };
         out.reschedule();
         out
@@ -206,6 +210,7 @@ impl Telemetry {
     /// (each stream keeps its rate on average: its next time is one interval after the last one,
     /// not after the frame that carried it).
     pub fn tick(&mut self, snap: &Snapshot, emit: &mut dyn FnMut(&[u8])) {
+        self.applied_since_tick = false;
         while let Some(msg) = self.outbox.pop_front() {
             self.send(&msg, emit);
         }
@@ -553,7 +558,11 @@ impl Telemetry {
         vehicle: &mut dyn Vehicle,
     ) -> Result<(), String> {
         if kind != ParamKind::Rate {
+            if self.applied_since_tick {
+                return Err("one controller change per frame: send again".to_owned());
+            }
             vehicle.apply(&new.config)?;
+            self.applied_since_tick = true;
         }
         self.tunable = new;
         self.reschedule();

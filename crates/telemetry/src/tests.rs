@@ -529,3 +529,92 @@ fn a_write_back_is_asked_only_where_the_daemon_has_a_file() {
         vec![(C::MAV_CMD_PREFLIGHT_STORAGE, R::MAV_RESULT_UNSUPPORTED)]
     );
 }
+
+#[test]
+fn a_burst_of_controller_changes_costs_one_redesign_per_frame() {
+    let mut t = telemetry();
+    let s = hovering(1.0);
+    let mut v = Recorder::default();
+    let burst: Vec<u8> = (0..10)
+        .flat_map(|k| param_set("LQR_Q_POS", 1.0 + k as f32))
+        .collect();
+    t.receive(&burst, &s, &mut v);
+    assert_eq!(v.applied.len(), 1, "one re-design before the next frame");
+    let values = param_values(&tick(&mut t, &s));
+    assert_eq!(values.len(), 10);
+    assert!(values.iter().all(|(_, x)| *x == 1.0), "{values:?}");
+    assert_eq!(t.tunable().config.control.q.position, 1.0);
+    // After the frame, the next one is taken.
+    t.receive(&param_set("LQR_Q_POS", 4.0), &s, &mut v);
+    assert_eq!(v.applied.len(), 2);
+    // Rates are the telemetry's own: any number per frame.
+    let rates: Vec<u8> = (1..=5)
+        .flat_map(|k| param_set("MAV_RATE_RC", k as f32))
+        .collect();
+    t.receive(&rates, &s, &mut v);
+    assert_eq!(t.tunable().config.telemetry.rates_hz[9], 5.0);
+}
+
+#[test]
+fn non_finite_and_random_input_is_refused_without_a_panic() {
+    let mut t = telemetry();
+    let s = hovering(1.0);
+    let mut v = Recorder::default();
+    for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+        t.receive(&param_set("CTL_MAX_DIST", bad), &s, &mut v);
+        let _ = tick(&mut t, &s);
+        t.receive(&set_point(bad, 0.0, -3.0), &s, &mut v);
+        let _ = tick(&mut t, &s);
+        t.receive(
+            &command(m::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, bad),
+            &s,
+            &mut v,
+        );
+        let _ = tick(&mut t, &s);
+        t.receive(
+            &command(m::MavCmd::MAV_CMD_REQUEST_MESSAGE, bad, bad),
+            &s,
+            &mut v,
+        );
+        let _ = tick(&mut t, &s);
+    }
+    assert_eq!(t.tunable().config.control.max_distance_m, 30.0);
+    assert!(
+        v.applied.is_empty(),
+        "nothing non-finite reached the vehicle"
+    );
+    // The largest float: out of the loader's range as a distance; as a set point, clamped.
+    t.receive(&param_set("CTL_MAX_DIST", f32::MAX), &s, &mut v);
+    let _ = tick(&mut t, &s);
+    assert_eq!(t.tunable().config.control.max_distance_m, 30.0);
+    t.receive(&set_point(f32::MAX, 0.0, -3.0), &s, &mut v);
+    let _ = tick(&mut t, &s);
+    let p = v
+        .applied
+        .last()
+        .map(|c| c.control.hover_ned_m)
+        .unwrap_or_default();
+    let d = ((p[0] - 1.25).powi(2) + (p[1] + 2.5).powi(2) + (p[2] + 3.0).powi(2)).sqrt();
+    assert!((d - 15.0).abs() < 1e-6, "{p:?}");
+    // Random bytes, and valid packets whose payload bytes are random (xorshift, fixed seed).
+    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mut next = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    for _ in 0..2000 {
+        let n = (next() % 300) as usize;
+        let junk: Vec<u8> = (0..n).map(|_| next() as u8).collect();
+        t.receive(&junk, &s, &mut v);
+        let mut packet = param_set("LQR_Q_ATT", 1.0);
+        if let Some(b) = packet.get_mut(10 + (next() % 4) as usize) {
+            *b = next() as u8; // the value's bytes: the CRC now fails, or a value the rules judge
+        }
+        t.receive(&packet, &s, &mut v);
+        let _ = tick(&mut t, &s);
+    }
+    let q = t.tunable().config.control.q.attitude;
+    assert!(q.is_finite() && q >= 0.0, "{q}");
+}
