@@ -439,9 +439,9 @@ impl Telemetry {
         let mut reader = mavlink::MavlinkReader::new(datagram);
         loop {
             match reader.read_message::<MavMessage>(mavlink::MavlinkVersion::V2) {
-                Ok((_, msg)) => {
+                Ok((from, msg)) => {
                     self.stats.received += 1;
-                    self.handle(msg, snap, vehicle);
+                    self.handle(from, msg, snap, vehicle);
                 }
                 Err(mavlink::error::MessageReadError::Io(_)) => break,
                 Err(_) => self.stats.garbage += 1,
@@ -455,8 +455,26 @@ impl Telemetry {
             && (component == 0 || component == self.header.component_id)
     }
 
-    fn handle(&mut self, msg: MavMessage, snap: &Snapshot, vehicle: &mut dyn Vehicle) {
+    fn handle(
+        &mut self,
+        from: MavHeader,
+        msg: MavMessage,
+        snap: &Snapshot,
+        vehicle: &mut dyn Vehicle,
+    ) {
         match msg {
+            // No missions: an empty list, so that a ground station's mission download ends at once
+            // instead of retrying (QGroundControl asks on every connection).
+            MavMessage::MISSION_REQUEST_LIST(r)
+                if self.for_us(r.target_system, r.target_component) =>
+            {
+                self.outbox
+                    .push_back(MavMessage::MISSION_COUNT(m::MISSION_COUNT_DATA {
+                        count: 0,
+                        target_system: u8::try_from(from.system_id).unwrap_or(0),
+                        target_component: from.component_id,
+                    }));
+            }
             MavMessage::PARAM_REQUEST_LIST(r)
                 if self.for_us(r.target_system, r.target_component) =>
             {

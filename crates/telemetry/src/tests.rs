@@ -618,3 +618,22 @@ fn non_finite_and_random_input_is_refused_without_a_panic() {
     let q = t.tunable().config.control.q.attitude;
     assert!(q.is_finite() && q >= 0.0, "{q}");
 }
+
+#[test]
+fn a_mission_download_ends_at_once_with_an_empty_list() {
+    let mut t = telemetry();
+    let s = hovering(1.0);
+    let ask = encode(&MavMessage::MISSION_REQUEST_LIST(
+        m::MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+        },
+    ));
+    t.receive(&ask, &s, &mut Recorder::default());
+    let msgs = tick(&mut t, &s);
+    let count = msgs.iter().find_map(|m| match m {
+        MavMessage::MISSION_COUNT(c) => Some((c.count, c.target_system, c.target_component)),
+        _ => None,
+    });
+    assert_eq!(count, Some((0, 255, 190)), "to the asker");
+}
