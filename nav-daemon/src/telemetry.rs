@@ -39,19 +39,23 @@ pub struct GroundStats {
     pub would_block: u64,
     /// Datagrams not sent for another error (no route, refused).
     pub send_errors: u64,
+    /// Datagrams ignored because they came from another address than the ground station's
+    /// (`udpout`: only HOST:PORT is heard).
+    pub foreign: u64,
 }
 
 impl std::fmt::Display for GroundStats {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "MAVLink {} messages ({} bytes) in {} datagrams, {} dropped (would block), {} send errors; {} received, {} parameters set, {} refused, {} set points",
+            "MAVLink {} messages ({} bytes) in {} datagrams, {} dropped (would block), {} send errors; {} received, {} from elsewhere ignored, {} parameters set, {} refused, {} set points",
             self.telemetry.messages,
             self.telemetry.bytes,
             self.sent,
             self.would_block,
             self.send_errors,
             self.telemetry.received,
+            self.foreign,
             self.telemetry.params_set,
             self.telemetry.refused,
             self.telemetry.setpoints
@@ -215,8 +219,11 @@ impl GroundLink {
         for _ in 0..MAX_DATAGRAMS_PER_FRAME {
             match self.socket.recv_from(&mut buf) {
                 Ok((n, from)) => {
-                    if self.udpin || self.peer.is_none() {
+                    if self.udpin {
                         self.peer = Some(from);
+                    } else if self.peer != Some(from) {
+                        self.stats.foreign += 1;
+                        continue;
                     }
                     let datagram = buf.get(..n).unwrap_or(&[]);
                     self.telemetry

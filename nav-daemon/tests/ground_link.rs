@@ -99,3 +99,28 @@ fn no_ground_station_listening_costs_the_loop_nothing() {
     let stats = link.stats();
     assert!(stats.telemetry.messages > 150, "{stats}");
 }
+
+#[test]
+fn udpout_hears_only_its_ground_station() {
+    let ground = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let stranger = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let port = ground.local_addr().expect("addr").port();
+    let endpoint = Endpoint::parse(&format!("udpout:127.0.0.1:{port}")).expect("endpoint");
+    let mut link = GroundLink::open(&endpoint, shipped_tunable()).expect("open");
+    let board = link.local_addr().expect("board");
+    let s = nav_daemon::settings::shipped();
+    let mut nav = NavLoop::new(s.ekf, s.measure, None);
+    let frames: Vec<SensorFrame> = StreamDecoder::<SensorFrame>::new()
+        .feed(SAMPLE)
+        .filter_map(Result::ok)
+        .collect();
+    // Any datagram will do: the address decides before the bytes are looked at.
+    stranger.send_to(&[0xFD; 20], board).expect("send");
+    ground.send_to(&[0xFD; 20], board).expect("send");
+    std::thread::sleep(Duration::from_millis(50));
+    for frame in frames.iter().take(3) {
+        let outcome = nav.on_frame(frame);
+        link.on_frame(&mut nav, frame, &outcome, 0);
+    }
+    assert_eq!(link.stats().foreign, 1, "{}", link.stats());
+}
