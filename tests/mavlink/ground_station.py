@@ -29,6 +29,7 @@ import math
 import os
 import pty
 import select
+import shutil
 import signal
 import socket
 import struct
@@ -483,7 +484,11 @@ def main():
         j.start()
     for j in jobs:
         j.join()
-    print(f"{time.monotonic() - t0:.0f} s wall; flights in {keep}")
+    if args.keep or res.failed:
+        print(f"{time.monotonic() - t0:.0f} s wall; flights in {keep}")
+    else:
+        shutil.rmtree(keep, ignore_errors=True)
+        print(f"{time.monotonic() - t0:.0f} s wall")
     if res.failed:
         print("failed: " + "; ".join(res.failed))
     print(f"{res.passed} passed, {len(res.failed)} failed")
