@@ -570,6 +570,7 @@ pub fn compare(
                     world: None,
                     airframe: None,
                     gap: None,
+                    mavlink: None,
                 };
                 reports[j].push(fly_report(&flight, |_| {})?);
             }
