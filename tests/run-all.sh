@@ -86,7 +86,7 @@ fuzz_seconds=${FUZZ_SECONDS:-10}
 
 step "ground station (issue 14): pymavlink against heli-sim fly --mavlink (3 seeds) and nav-daemon run on a pty"
 # pymavlink from PyPI, the MAVLink 2 client every ground station script uses; ~45 s (real time).
-python3 -c "import pymavlink" >/dev/null 2>&1 || python3 -m pip install -q pymavlink || python3 -m pip install -q --break-system-packages pymavlink
+python3 -c "import pymavlink" >/dev/null 2>&1 || python3 -m pip install -q pymavlink==2.4.50 || python3 -m pip install -q --break-system-packages pymavlink==2.4.50
 python3 tests/mavlink/ground_station.py
 
 step "servo failover under QEMU (issue 12, finding 7): the main loop hangs, the pilot gets the servos"
