@@ -13,12 +13,17 @@
 //! [`Refusal`] that says what the flight lacks, rather than returning noise.
 //!
 //! Identified so far: the vertical channel, Eq. (8) — `Z_col`, `Col_s`, `Col_GE`, `Z_GE` and the
-//! collective's sense ([`vertical`]); the magnetometer's hard iron from the rotations ([`mag`]).
+//! collective's sense ([`vertical`]); the magnetometer's hard iron from the rotations ([`mag`]);
+//! the cyclic map A_lon, B_lat, C_lon, D_lat, K_c, K_d, the time constants τ_f, τ_s, the cyclic
+//! channels' senses and Y_ped from the accelerometers ([`rotor`], Eqs. 2–4; lags and profile
+//! likelihood in [`lag`]).
 
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
+pub mod lag;
 pub mod mag;
+pub mod rotor;
 pub mod stats;
 pub mod vertical;
 

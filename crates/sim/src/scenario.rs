@@ -52,7 +52,9 @@ pub enum Scenario {
     /// Manual take-off, hover and landing.
     TakeoffLanding,
     /// A pilot's identification flight (issue 13): hops to hovers at 4, 2, 1, 0.6 and 0.3 m, each
-    /// with slow height oscillations that move the collective, landing between them.
+    /// with slow height oscillations that move the collective, landing between them; in the first
+    /// hop, doublets on the lateral, longitudinal and pedal sticks at 4 m and two slow pirouettes
+    /// (a nose-in and a tail-in circle) at 2 m.
     Identification,
 }
 
@@ -131,7 +133,7 @@ impl Scenario {
             Scenario::GpsDegraded => 180.0,
             Scenario::GyroFailure | Scenario::BaroFailure => 150.0,
             Scenario::TakeoffLanding => 90.0,
-            Scenario::Identification => 130.0,
+            Scenario::Identification => IDENTIFICATION_DURATION_S,
         }
     }
 
@@ -235,6 +237,12 @@ impl Scenario {
                     },
                     ..truth
                 },
+                pilot: SkilledPilot::new(identification_path, world.heading_rad, &nominal).map(
+                    |p| {
+                        Box::new(p.with_plan(identification_yaw, identification_sticks))
+                            as Box<dyn Pilot>
+                    },
+                ),
                 ..pilot_flies(sensors, identification_path)
             },
         }
@@ -414,6 +422,14 @@ fn takeoff_landing_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
 /// moves), a descent at 0.3 m/s and [`IDENTIFICATION_GROUND_S`] on the skids. A touchdown between
 /// hovers tells the identification where the ground is (the height estimate drifts by tenths of
 /// a metre over a minute, as much as the ground effect's decay length).
+///
+/// The first hop (4 m) goes on after its hover with the **stick doublets** at 4 m
+/// ([`IDENTIFICATION_DOUBLETS`] on the lateral, the longitudinal and the pedal stick, in that order;
+/// the pilot holds the position between them), then descends to 2 m for the **pirouettes**
+/// ([`IDENTIFICATION_PIROUETTE_S`] each): a nose-in circle of [`IDENTIFICATION_CIRCLE_M`] radius
+/// (the nose towards the centre, the heading turning 360°, the helicopter pitched towards the
+/// centre by the centripetal acceleration, up to ~12°), a half turn in place, the same circle
+/// tail-in (pitched the other way), a half turn back. Then it lands and the other hops follow.
 const IDENTIFICATION_HEIGHTS_M: [f64; 5] = [4.0, 2.0, 1.0, 0.6, 0.3];
 /// The identification flight's mean wind, m/s (7 km/h; the turbulence's intensities scale with it).
 const IDENTIFICATION_WIND_MPS: f64 = 2.0;
@@ -423,6 +439,98 @@ const IDENTIFICATION_HOVER_S: f64 = 10.0;
 const IDENTIFICATION_PERIOD_S: f64 = 3.0;
 /// Time on the skids between hops, s.
 const IDENTIFICATION_GROUND_S: f64 = 3.0;
+/// The doublets of each stick, (amplitude µs of δ, half-length s): a doublet is +amplitude for the
+/// half-length, −amplitude for as long, then [`IDENTIFICATION_RECOVERY_S`] with the stick back
+/// (the pilot's own corrections go on throughout). Short, medium and long: the short ones excite
+/// the flapping (τ_f ~ 0.05-0.12 s), the long ones the Bell bar (τ_s ~ 0.3 s) and, on the pedal,
+/// the tail gyro's rate loop.
+pub const IDENTIFICATION_DOUBLETS: [(f64, f64); 3] = [(50.0, 0.4), (40.0, 0.8), (30.0, 1.5)];
+/// The pedal's doublets scale (its yaw response is the strongest).
+const IDENTIFICATION_PEDAL_SCALE: f64 = 0.8;
+/// Time after each doublet, s.
+const IDENTIFICATION_RECOVERY_S: f64 = 2.5;
+/// Height of the doublets, m.
+const IDENTIFICATION_DOUBLET_M: f64 = 4.0;
+/// Height of the pirouettes, m.
+const IDENTIFICATION_PIROUETTE_M: f64 = 2.0;
+/// Radius of the pirouettes' circle, m.
+const IDENTIFICATION_CIRCLE_M: f64 = 5.0;
+/// Length of one pirouette (one circle, 360° of heading), s.
+const IDENTIFICATION_PIROUETTE_S: f64 = 20.0;
+/// Length of a half turn in place between the pirouettes, s.
+const IDENTIFICATION_HALF_TURN_S: f64 = 5.0;
+/// The whole flight, s (engage, the five hops with the doublets and the pirouettes in the first,
+/// a few seconds on the skids at the end).
+pub const IDENTIFICATION_DURATION_S: f64 = 215.0;
+
+/// Length of the doublet block, s.
+fn doublets_s() -> f64 {
+    3.0 * IDENTIFICATION_DOUBLETS
+        .iter()
+        .map(|(_, half)| 2.0 * half + IDENTIFICATION_RECOVERY_S)
+        .sum::<f64>()
+}
+
+/// Length of the pirouette block, s.
+fn pirouettes_s() -> f64 {
+    2.0 * (IDENTIFICATION_PIROUETTE_S + IDENTIFICATION_HALF_TURN_S)
+}
+
+/// A smooth 0 → 1 over x in [0, 1] with zero rate at both ends (x − sin(2πx)/2π), and its rate.
+fn smooth(x: f64) -> (f64, f64) {
+    let x = x.clamp(0.0, 1.0);
+    let w = std::f64::consts::TAU;
+    (x - (w * x).sin() / w, 1.0 - (w * x).cos())
+}
+
+/// Where the flight is in the first hop's manoeuvres.
+enum Phase {
+    /// Doublets: time since the block started, s.
+    Doublets(f64),
+    /// Pirouettes: time since the block started, s.
+    Pirouettes(f64),
+    /// Elsewhere.
+    None,
+}
+
+/// The phase at flight time `t_s`.
+fn identification_phase(t_s: f64) -> Phase {
+    let h = IDENTIFICATION_HEIGHTS_M[0];
+    let t0 = ENGAGE_S + h / 0.5 + IDENTIFICATION_HOVER_S;
+    let t1 = t0 + doublets_s();
+    let t2 = t1 + (IDENTIFICATION_DOUBLET_M - IDENTIFICATION_PIROUETTE_M) / 0.3;
+    let t3 = t2 + pirouettes_s();
+    if (t0..t1).contains(&t_s) {
+        Phase::Doublets(t_s - t0)
+    } else if (t2..t3).contains(&t_s) {
+        Phase::Pirouettes(t_s - t2)
+    } else {
+        Phase::None
+    }
+}
+
+/// The pirouettes at `t` s into their block: (angle φ along the circle, its rate; the heading
+/// relative to the one on the skids, its rate).
+fn pirouette(t: f64) -> (f64, f64, f64, f64) {
+    let (tp, th) = (IDENTIFICATION_PIROUETTE_S, IDENTIFICATION_HALF_TURN_S);
+    let pi = std::f64::consts::PI;
+    let tau = std::f64::consts::TAU;
+    if t < tp {
+        // Nose in: the heading is the angle along the circle.
+        let (s, ds) = smooth(t / tp);
+        (tau * s, tau * ds / tp, tau * s, tau * ds / tp)
+    } else if t < tp + th {
+        let (s, ds) = smooth((t - tp) / th);
+        (0.0, 0.0, pi * s, pi * ds / th)
+    } else if t < 2.0 * tp + th {
+        // Tail in: the heading is the angle plus a half turn.
+        let (s, ds) = smooth((t - tp - th) / tp);
+        (tau * s, tau * ds / tp, pi + tau * s, tau * ds / tp)
+    } else {
+        let (s, ds) = smooth((t - 2.0 * tp - th) / th);
+        (0.0, 0.0, pi + pi * s, pi * ds / th)
+    }
+}
 
 fn identification_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
     let gear = ON_THE_GEAR_D_M;
@@ -431,7 +539,7 @@ fn identification_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
         return on_gear;
     }
     let mut t = t_s - ENGAGE_S;
-    for h in IDENTIFICATION_HEIGHTS_M {
+    for (k, h) in IDENTIFICATION_HEIGHTS_M.into_iter().enumerate() {
         let (climb, descend) = (h / 0.5, h / 0.3);
         if t < climb {
             return ramp(0.5 * t, 0.5);
@@ -444,8 +552,33 @@ fn identification_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
             return ramp(h + a * (w * t).sin(), a * w * (w * t).cos());
         }
         t -= IDENTIFICATION_HOVER_S;
+        let mut h_from = h;
+        if k == 0 {
+            // The doublets at the hover's height, the pirouettes lower.
+            if t < doublets_s() {
+                return ramp(IDENTIFICATION_DOUBLET_M, 0.0);
+            }
+            t -= doublets_s();
+            let down = (IDENTIFICATION_DOUBLET_M - IDENTIFICATION_PIROUETTE_M) / 0.3;
+            if t < down {
+                return ramp(IDENTIFICATION_DOUBLET_M - 0.3 * t, -0.3);
+            }
+            t -= down;
+            if t < pirouettes_s() {
+                let (phi, dphi, _, _) = pirouette(t);
+                let r = IDENTIFICATION_CIRCLE_M;
+                // The circle's centre is ahead of the hover point; φ = 0 is the hover point.
+                let (x, y) = (r * (1.0 - phi.cos()), -r * phi.sin());
+                let (vx, vy) = (r * phi.sin() * dphi, -r * phi.cos() * dphi);
+                let d = -IDENTIFICATION_PIROUETTE_M;
+                return (Vector3::new(x, y, d), Vector3::new(vx, vy, 0.0), false);
+            }
+            t -= pirouettes_s();
+            h_from = IDENTIFICATION_PIROUETTE_M;
+        }
+        let descend = if k == 0 { h_from / 0.3 } else { descend };
         if t < descend {
-            return ramp(h - 0.3 * t, -0.3);
+            return ramp(h_from - 0.3 * t, -0.3);
         }
         t -= descend;
         if t < IDENTIFICATION_GROUND_S {
@@ -454,6 +587,48 @@ fn identification_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
         t -= IDENTIFICATION_GROUND_S;
     }
     on_gear
+}
+
+/// The identification flight's heading relative to the one on the skids, and its rate: the
+/// pirouettes' (zero elsewhere).
+fn identification_yaw(t_s: f64) -> (f64, f64) {
+    match identification_phase(t_s) {
+        Phase::Pirouettes(t) => {
+            let (_, _, psi, dpsi) = pirouette(t);
+            (psi, dpsi)
+        }
+        _ => (0.0, 0.0),
+    }
+}
+
+/// The doublets the pilot adds to his sticks, δ µs (lat, lon, col, ped), in the model's sense.
+fn identification_sticks(t_s: f64) -> [f64; 4] {
+    let Phase::Doublets(mut t) = identification_phase(t_s) else {
+        return [0.0; 4];
+    };
+    for axis in [0usize, 1, 3] {
+        for (amplitude, half) in IDENTIFICATION_DOUBLETS {
+            let amplitude = if axis == 3 {
+                amplitude * IDENTIFICATION_PEDAL_SCALE
+            } else {
+                amplitude
+            };
+            let mut out = [0.0; 4];
+            if t < half {
+                out[axis] = amplitude;
+                return out;
+            }
+            if t < 2.0 * half {
+                out[axis] = -amplitude;
+                return out;
+            }
+            t -= 2.0 * half + IDENTIFICATION_RECOVERY_S;
+            if t < 0.0 {
+                return out;
+            }
+        }
+    }
+    [0.0; 4]
 }
 
 /// The pilot's target at `height_m` above the take-off point, climbing at `up_mps`.
@@ -478,9 +653,35 @@ pub struct SkilledPilot {
     offset_ned: Vector3<f64>,
     last_t_s: Option<f64>,
     last: [u16; 6],
+    /// The heading target relative to the heading on the skids, and its rate (rad, rad/s).
+    yaw: fn(f64) -> (f64, f64),
+    /// Stick inputs added to the controller's, δ µs (lat, lon, col, ped) in the model's sense.
+    sticks: fn(f64) -> [f64; 4],
+    /// The airframe as the pilot knows it (its channels' senses).
+    airframe: Parameters,
+}
+
+/// No heading change.
+fn no_yaw(_t_s: f64) -> (f64, f64) {
+    (0.0, 0.0)
+}
+
+/// No added stick inputs.
+fn no_sticks(_t_s: f64) -> [f64; 4] {
+    [0.0; 4]
 }
 
 impl SkilledPilot {
+    /// The pilot turning to `yaw(t)` (relative to the heading on the skids) and adding
+    /// `sticks(t)` to his sticks (the identification flight's pirouettes and doublets).
+    fn with_plan(self, yaw: fn(f64) -> (f64, f64), sticks: fn(f64) -> [f64; 4]) -> Self {
+        Self {
+            yaw,
+            sticks,
+            ..self
+        }
+    }
+
     fn new(path: Path, heading_rad: f64, airframe: &Parameters) -> Option<Self> {
         let hover = Vector3::new(0.0, 0.0, -3.0);
         // A pilot has no sanity gate: the envelope is wide open.
@@ -510,6 +711,9 @@ impl SkilledPilot {
             offset_ned: Vector3::zeros(),
             last_t_s: None,
             last: trim_widths(airframe, MODE_MANUAL_US),
+            yaw: no_yaw,
+            sticks: no_sticks,
+            airframe: *airframe,
         })
     }
 }
@@ -523,22 +727,33 @@ impl Pilot for SkilledPilot {
             self.heading * target + self.offset_ned,
             self.heading * target_vel,
         );
-        // The controller holds its hover point: show it the state relative to the moving target.
+        // The controller holds its hover point and heading: show it the state relative to the
+        // moving target, turned by the heading target (the dynamics do not depend on the heading).
+        let (dpsi, dpsi_rate) = (self.yaw)(t_s);
+        let turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -dpsi);
         let mut x: State23 = *truth.state();
-        let rel = truth.position_ned() - target + self.hover;
+        let rel = turn * (truth.position_ned() - target) + self.hover;
         x.set_position(rel);
-        let v_rel_ned = truth.velocity_ned() - target_vel;
-        x.set_velocity_body(truth.attitude().inverse() * v_rel_ned);
+        let attitude = turn * truth.attitude();
+        x.set_quaternion(attitude);
+        let v_rel_ned = turn * (truth.velocity_ned() - target_vel);
+        x.set_velocity_body(attitude.inverse() * v_rel_ned);
+        let rates = truth.body_rates() - truth.attitude().inverse() * Vector3::z() * dpsi_rate;
+        x.set_rates(rates);
         self.controller.set_on_ground(idle && truth.on_ground());
         if let ControlOutput::Command { pwm_us, .. } = self.controller.command(&x, true, dt) {
-            self.last = [
-                pwm_us[0],
-                pwm_us[1],
-                pwm_us[2],
-                pwm_us[3],
-                pwm_us[4],
-                MODE_MANUAL_US,
-            ];
+            let added = (self.sticks)(t_s);
+            let mut w = [0u16; 6];
+            for (k, slot) in w.iter_mut().enumerate().take(5) {
+                let mut width = f64::from(pwm_us[k]);
+                if k < 4 && added[k] != 0.0 {
+                    let delta = self.airframe.delta_of_pwm(k, width) + added[k];
+                    width = self.airframe.pwm_of_delta(k, delta).clamp(1000.0, 2000.0);
+                }
+                *slot = width.round() as u16;
+            }
+            w[5] = MODE_MANUAL_US;
+            self.last = w;
         }
         self.last
     }
