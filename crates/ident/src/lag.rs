@@ -12,14 +12,18 @@ use crate::stats::Fit;
 
 /// τ ẏ + y = u over the samples at times `t_s`, the input taken linear between samples (first-order
 /// hold: exact for a ramp, so that a lag shorter than the frame period stays right). Where `u` is
-/// not finite the output restarts from 0 (the model's rotor states are 0 on the skids, where the
-/// inputs are set to 0; a gap in the inputs is a restart). `y[0] = 0`.
+/// not finite the output restarts at its input's value (at rest: on the skids, where the rotor's
+/// inputs are set to 0, the model's rotor states are 0; a gap in the inputs is a restart, which
+/// the fits leave a few seconds to settle). `y[0] = u[0]`.
 pub fn lag(u: &[f64], t_s: &[f64], tau_s: f64) -> Vec<f64> {
     let mut y = vec![0.0f64; u.len()];
+    if let Some(&u0) = u.first() {
+        y[0] = u0;
+    }
     for k in 1..u.len() {
         let dt = t_s[k] - t_s[k - 1];
         if !(u[k].is_finite() && u[k - 1].is_finite() && y[k - 1].is_finite()) {
-            y[k] = if u[k].is_finite() { 0.0 } else { f64::NAN };
+            y[k] = u[k];
             continue;
         }
         if !(dt > 0.0 && dt < 1.0) || tau_s <= 0.0 {
@@ -52,6 +56,66 @@ pub fn deviance(fit: &Fit, best: &Fit) -> f64 {
         return 0.0;
     }
     (fit.rss - best.rss) / (sigma2 * inflate)
+}
+
+/// Lags (rows) of [`newey_west`]: 20 rows of 53 ms, about a second, the wind's and the pilot's
+/// time scale.
+pub const HAC_LAGS: usize = 20;
+
+/// The fit with its covariance replaced by Newey and West's (heteroscedasticity- and
+/// autocorrelation-consistent, Bartlett weights over `lags` rows), at least the AR(1)-inflated
+/// one. The AR(1) inflation of [`crate::stats`] reads the residuals' lag-one correlation, which
+/// white measurement noise (a differenced gyro, vibrating accelerometers) dominates while a slow
+/// disturbance (a gust's torque) biases the intercept-like terms: on synthetic yaw flights the
+/// hover pedal's interval missed the truth by 0.3 µs in two of four flights with it, and held it
+/// with this one.
+pub fn newey_west(
+    fit: &Fit,
+    x: &nalgebra::DMatrix<f64>,
+    y: &nalgebra::DVector<f64>,
+    lags: usize,
+) -> Fit {
+    let (n, p) = x.shape();
+    let e = y - x * &fit.theta;
+    let Some(inv) = (x.transpose() * x).try_inverse() else {
+        return fit.clone();
+    };
+    let mut s = nalgebra::DMatrix::<f64>::zeros(p, p);
+    for lag in 0..=lags.min(n.saturating_sub(1)) {
+        let w = if lag == 0 {
+            1.0
+        } else {
+            1.0 - lag as f64 / (lags as f64 + 1.0)
+        };
+        let mut g = nalgebra::DMatrix::<f64>::zeros(p, p);
+        for t in lag..n {
+            let a = x.row(t).transpose() * e[t];
+            let b = x.row(t - lag) * e[t - lag];
+            g += a * b;
+        }
+        if lag == 0 {
+            s += g;
+        } else {
+            s += (&g + g.transpose()) * w;
+        }
+    }
+    let scale = n as f64 / (n - p).max(1) as f64;
+    let hac = &inv * s * &inv * scale;
+    let mut out = fit.clone();
+    for i in 0..p {
+        for j in 0..p {
+            out.covariance[(i, j)] = hac[(i, j)];
+        }
+        if hac[(i, i)] < fit.covariance[(i, i)] {
+            // Keep the larger variance, and the correlations of the HAC one.
+            let r = (fit.covariance[(i, i)] / hac[(i, i)].max(1e-300)).sqrt();
+            for j in 0..p {
+                out.covariance[(i, j)] *= r;
+                out.covariance[(j, i)] *= r;
+            }
+        }
+    }
+    out
 }
 
 /// χ²₁ at 95 %.
@@ -87,7 +151,7 @@ mod tests {
     #[test]
     fn the_lag_follows_a_step_and_a_ramp_exactly() {
         let t: Vec<f64> = (0..400).map(|k| k as f64 / 75.0).collect();
-        // A step at the first sample after 0: τ = 0.1 s, e^{−t/τ} (the FOH sees a ramp over the
+        // A step at the first sample after 0 (from rest at 0): τ = 0.1 s, e^{−t/τ} (the FOH sees a ramp over the
         // first interval, so compare after a few τ with the step's start at the interval's middle).
         let u: Vec<f64> = t.iter().map(|&x| if x > 0.0 { 1.0 } else { 0.0 }).collect();
         let y = lag(&u, &t, 0.1);
@@ -106,6 +170,6 @@ mod tests {
         let mut u = vec![1.0; 10];
         u[4] = f64::NAN;
         let y = lag(&u, &t[..10], 0.1);
-        assert!(y[4].is_nan() && y[5] == 0.0 && y[6] > 0.0);
+        assert!(y[4].is_nan() && y[5] == 1.0 && y[6] == 1.0);
     }
 }

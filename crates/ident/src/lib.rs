@@ -16,7 +16,8 @@
 //! collective's sense ([`vertical`]); the magnetometer's hard iron from the rotations ([`mag`]);
 //! the cyclic map A_lon, B_lat, C_lon, D_lat, K_c, K_d, the time constants τ_f, τ_s, the cyclic
 //! channels' senses and Y_ped from the accelerometers ([`rotor`], Eqs. 2–4; lags and profile
-//! likelihood in [`lag`]).
+//! likelihood in [`lag`]); the pedal's sense, δ_peds and the tail gyro's cut-off and feedforward
+//! from the yaw equation ([`tail`]).
 
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
@@ -25,6 +26,7 @@ pub mod lag;
 pub mod mag;
 pub mod rotor;
 pub mod stats;
+pub mod tail;
 pub mod vertical;
 
 use nalgebra::Vector3;

@@ -34,7 +34,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::lag::{delta_method, deviance, lag, log_grid, CHI2_1_95};
+use crate::lag::{delta_method, deviance, lag, log_grid, newey_west, CHI2_1_95, HAC_LAGS};
 use crate::stats::{least_squares, Fit};
 use crate::{Estimate, Refusal, Sample};
 
@@ -176,7 +176,8 @@ fn signals(samples: &[Sample], ch: &CyclicChannels, delta_ped: &[f64]) -> Signal
         ch.servo_tau_s,
     );
     let mut usable = vec![false; n];
-    let mut last_gap = f64::NEG_INFINITY;
+    // The lags start at rest at the first sample: rows count once they have settled.
+    let mut last_gap = samples.first().map_or(f64::NEG_INFINITY, |s| s.t_s);
     for (k, s) in samples.iter().enumerate() {
         let f = s.specific_force_b_mps2;
         let finite = d_lat[k].is_finite()
@@ -401,10 +402,25 @@ pub fn fit(
         .filter_map(|(tf, ts)| eval(tf, ts))
         .collect();
     let best = &fine[least(&fine).ok_or_else(collinear)?];
-    let region: Vec<&Point> = fine
+    // The gains' intervals from the region's fits with the robust covariance.
+    let robust = |p: &Point| -> Point {
+        let (x, y) = design(&sig, &win, true, p.tau_f, p.tau_s);
+        let lon = newey_west(&p.lon, &x, &y, HAC_LAGS);
+        let (x, y) = design(&sig, &win, false, p.tau_f, p.tau_s);
+        let lat = newey_west(&p.lat, &x, &y, HAC_LAGS);
+        Point {
+            tau_f: p.tau_f,
+            tau_s: p.tau_s,
+            lon,
+            lat,
+        }
+    };
+    let region_robust: Vec<Point> = fine
         .iter()
         .filter(|p| score(p, best) <= CHI2_1_95)
+        .map(robust)
         .collect();
+    let region: Vec<&Point> = region_robust.iter().collect();
     if std::env::var("IDENT_DEBUG").is_ok() {
         eprintln!(
             "best tau_f {:.4} tau_s {:.4}; region {} points; lon rho {:.2} n {} sigma {:.2e}; lat rho {:.2} sigma {:.2e}; lon theta {:?} sd {:?}",
@@ -468,6 +484,7 @@ pub fn fit(
             hi: ts_hi,
         })
     };
+    let best = &robust(best);
     let lon = axis(&region, best, true, &sig, &win, tau_s.as_ref().err());
     let lat = axis(&region, best, false, &sig, &win, tau_s.as_ref().err());
     // Y_ped: the lateral fit's δ_ped/n coefficient (index 4), in the pedal's true sense.
