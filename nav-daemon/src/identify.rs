@@ -15,6 +15,8 @@ use std::path::{Path, PathBuf};
 use heli_ekf::filter::Aid;
 use heli_ekf::process::ProcessModel;
 use heli_ident::mag::{self, HardIronFit};
+use heli_ident::rotor::{self, CyclicChannels, RotorFit};
+use heli_ident::tail::{self, PedalChannel, PedalDrives, TailFit};
 use heli_ident::vertical::{self, CollectiveChannel, VerticalFit};
 use heli_ident::{Estimate, Refusal, Sample};
 use heli_protocol::{Mode, SensorFrame, StreamDecoder};
@@ -30,6 +32,10 @@ pub struct Identification {
     pub vertical: Result<VerticalFit, Refusal>,
     /// The magnetometer's residual hard iron (over the base's calibration), or why not.
     pub hard_iron: Result<HardIronFit, Refusal>,
+    /// The tail: the pedal's sense, δ_peds, the tail gyro's response (the yaw equation).
+    pub tail: Result<TailFit, Refusal>,
+    /// The cyclic map, τ_f, τ_s and Y_ped (Eqs. 2-4 from the accelerometers).
+    pub rotor: Result<RotorFit, Refusal>,
     /// Frames read, and those flown in manual mode off the skids.
     pub frames: u64,
     /// See [`Self::frames`].
@@ -109,12 +115,222 @@ pub fn identify(captures: &[PathBuf], settings: &Settings) -> Result<Identificat
         .iter()
         .filter(|s| !s.on_ground && s.servo_us[2].is_finite())
         .count() as u64;
+    let (tail, rotor) = rotor_and_tail(&all, settings);
     Ok(Identification {
+        tail,
+        rotor,
         vertical: vertical::fit(&all, &ch),
         hard_iron: mag::fit_hard_iron(&all),
         frames,
         frames_used,
     })
+}
+
+/// The tail's fit (the pedal's sense and the servo's position), then the cyclic map with it, and
+/// δ_peds refined by the identified Y_ped.
+fn rotor_and_tail(
+    all: &[Sample],
+    settings: &Settings,
+) -> (Result<TailFit, Refusal>, Result<RotorFit, Refusal>) {
+    let p = &settings.ekf.params;
+    let sense = |k: usize| if p.pwm_reversed[k] { -1.0 } else { 1.0 };
+    let pedal = PedalChannel {
+        neutral_us: p.pwm_neutral_us[3],
+        sense: sense(3),
+        drives: match settings.pedal {
+            heli_model::PedalInput::TailServo => PedalDrives::TailServo,
+            heli_model::PedalInput::TailGyro {
+                cutoff_hz,
+                rate_gain,
+            } => PedalDrives::TailGyro {
+                cutoff_hz,
+                rate_gain,
+            },
+        },
+        servo_tau_s: vertical::SERVO_TAU_S,
+    };
+    let tail = tail::fit(all, &pedal);
+    let delta_ped = match &tail {
+        Ok(t) => t.delta_ped.clone(),
+        Err(_) => vec![f64::NAN; all.len()],
+    };
+    let cyclic = CyclicChannels {
+        neutral_us: [p.pwm_neutral_us[0], p.pwm_neutral_us[1]],
+        sense: [sense(0), sense(1)],
+        servo_tau_s: vertical::SERVO_TAU_S,
+    };
+    let rotor = rotor::fit(all, &cyclic, &delta_ped);
+    let y_ped = match &rotor {
+        Ok(r) => r.y_ped.as_ref().map(|e| e.value).unwrap_or(p.y_ped),
+        Err(_) => p.y_ped,
+    };
+    (tail.map(|t| t.with_y_ped(y_ped)), rotor)
+}
+
+/// The rotor's and the tail's keys validated on the simulator's identification flights
+/// (`crates/sim/tests/identify.rs`): only these go into `patch.toml`; the others are reported,
+/// marked not validated (docs/identification.md: on the simulator's flights the cyclic fit's
+/// intervals did not hold the truth, τ_f and τ_s ran to their ranges' ends).
+pub const VALIDATED_KEYS: [&str; 1] = ["tail_gyro_rate_gain_us_per_radps"];
+
+/// The channels the identification found reversed against the base's sense (lat, lon, col, ped).
+/// The cyclic channels' senses come from the cyclic fit, not validated yet: not flipped.
+fn flipped(id: &Identification) -> [bool; 4] {
+    [
+        false,
+        false,
+        id.vertical.as_ref().is_ok_and(|v| v.reversed),
+        id.tail.as_ref().is_ok_and(|t| t.reversed),
+    ]
+}
+
+/// The rotor's and the tail's keys of `patch.toml` (the `[airframe]` table's lines).
+fn rotor_patch(id: &Identification, s: &mut String) {
+    let mut keys = Vec::new();
+    if let Ok(r) = &id.rotor {
+        keys.extend(r.keys());
+    }
+    if let Ok(t) = &id.tail {
+        keys.extend(t.keys());
+    }
+    for (key, e) in keys {
+        if let (Ok(e), true) = (e, VALIDATED_KEYS.contains(&key)) {
+            let _ = writeln!(s, "{key} = {:e}  # {}", e.value, interval(&e, ""));
+        }
+    }
+}
+
+/// The rotor's and the tail's sections of the report.
+fn rotor_md(id: &Identification) -> String {
+    let mut s = String::from("\n## Cyclic map and rotor time constants, Eqs. (2)-(4)\n\n");
+    let table = |s: &mut String, keys: Vec<rotor::Keyed>| {
+        s.push_str("| key | value | 95 % interval |\n|---|---:|---|\n");
+        let mut refused = Vec::new();
+        for (key, e) in keys {
+            match e {
+                Ok(e) => {
+                    let _ = writeln!(
+                        s,
+                        "| `{key}` | {:.6e} | {:.6e} – {:.6e}{} |",
+                        e.value,
+                        e.lo,
+                        e.hi,
+                        if VALIDATED_KEYS.contains(&key) {
+                            ""
+                        } else {
+                            " (not validated: not in patch.toml)"
+                        }
+                    );
+                }
+                Err(r) => {
+                    let _ = writeln!(s, "| `{key}` | not identified | |");
+                    refused.push(r);
+                }
+            }
+        }
+        for r in refused {
+            let _ = writeln!(s, "\nNot identified: {r}.");
+        }
+    };
+    match &id.rotor {
+        Err(r) => {
+            let _ = writeln!(s, "Not identified: {r}.");
+        }
+        Ok(r) => {
+            table(&mut s, r.keys());
+            for (name, a) in [("longitudinal", &r.lon), ("lateral", &r.lat)] {
+                let _ = writeln!(
+                    s,
+                    "\n{name}: {} rows of {} frames ({:.0} independent), residual 1σ {:.4} rad; flapping coupling AB {:.4} [{:.4}, {:.4}]{}",
+                    a.rows,
+                    rotor::WINDOW_FRAMES,
+                    a.rows_effective,
+                    a.residual_sd_rad,
+                    a.coupling.value,
+                    a.coupling.lo,
+                    a.coupling.hi,
+                    match a.reversed {
+                        Some(true) => "; the channel appears to move the other way from the base's sense (not validated: `pwm_reversed` left as the base's).",
+                        Some(false) => "; the channel's sense is the base's.",
+                        None => "; its sense is not decided.",
+                    }
+                );
+            }
+        }
+    }
+    s.push_str("\n## Pedal and tail response (the yaw equation)\n\n");
+    match &id.tail {
+        Err(r) => {
+            let _ = writeln!(s, "Not identified: {r}.");
+        }
+        Ok(t) => {
+            table(&mut s, t.keys());
+            let _ = writeln!(
+                s,
+                "\n{} rows ({:.0} independent), residual 1σ {:.3} rad/s²; yaw gain N_ped/I_zz {:.4} [{:.4}, {:.4}] rad/s² per µs. {}",
+                t.rows,
+                t.rows_effective,
+                t.residual_sd_radps2,
+                t.yaw_gain.value,
+                t.yaw_gain.lo,
+                t.yaw_gain.hi,
+                if t.reversed {
+                    "The pedal moves the other way from the base's sense: `pwm_reversed[3]` is flipped."
+                } else {
+                    "The pedal's sense is the base's."
+                }
+            );
+        }
+    }
+    s
+}
+
+/// The rotor's and the tail's plots: measured against predicted per axis.
+fn rotor_plots(id: &Identification) -> Vec<(&'static str, String)> {
+    let mut out = Vec::new();
+    let mut plot =
+        |name: &'static str, title: &str, labels: (&str, &str), points: &[(f64, f64)]| {
+            let lo = points
+                .iter()
+                .map(|q| q.0.min(q.1))
+                .fold(f64::INFINITY, f64::min);
+            let hi = points
+                .iter()
+                .map(|q| q.0.max(q.1))
+                .fold(f64::NEG_INFINITY, f64::max);
+            out.push((
+                name,
+                svg_plot(
+                    title,
+                    labels,
+                    points,
+                    &[("equality", "#2ca02c", vec![(lo, lo), (hi, hi)])],
+                ),
+            ));
+        };
+    if let Ok(r) = &id.rotor {
+        plot(
+            "longitudinal-flapping.svg",
+            "Longitudinal flapping: measured against the identified Eqs. (2)-(4)",
+            ("measured a + τ_f L_f[q], rad", "predicted, rad"),
+            &r.lon.measured_predicted,
+        );
+        plot(
+            "lateral-flapping.svg",
+            "Lateral flapping: measured against the identified Eqs. (2)-(4)",
+            ("measured f_y/n + τ_f L_f[p], rad", "predicted, rad"),
+            &r.lat.measured_predicted,
+        );
+    }
+    if let Ok(t) = &id.tail {
+        plot(
+            "yaw-acceleration.svg",
+            "Yaw acceleration: measured against the identified tail response",
+            ("measured ṙ, rad/s²", "predicted, rad/s²"),
+            &t.measured_predicted,
+        );
+    }
+    out
 }
 
 fn interval(e: &Estimate, unit: &str) -> String {
@@ -173,15 +389,26 @@ pub fn patch_toml(id: &Identification, base: &Settings) -> String {
             );
             let _ = writeln!(s, "z_ge_m = {}  # {}", z_ge.value, interval(z_ge, "m"));
         }
-        if v.reversed {
-            let mut r = base.ekf.params.pwm_reversed;
-            r[2] = !r[2];
-            let _ = writeln!(
-                s,
-                "pwm_reversed = [{}]  # the collective moves the other way from the base's sense",
-                r.map(|b| b.to_string()).join(", ")
-            );
+    }
+    rotor_patch(id, &mut s);
+    let flips = flipped(id);
+    if flips.iter().any(|f| *f) {
+        let mut r = base.ekf.params.pwm_reversed;
+        for (k, f) in flips.iter().enumerate() {
+            r[k] ^= f;
         }
+        let _ = writeln!(
+            s,
+            "pwm_reversed = [{}]  # channels found moving the other way from the base's sense: {}",
+            r.map(|b| b.to_string()).join(", "),
+            ["lat", "lon", "col", "ped"]
+                .iter()
+                .zip(flips)
+                .filter(|(_, f)| *f)
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
     }
     s.push_str(&magnetometer);
     s
@@ -435,9 +662,13 @@ pub fn run(captures: &[PathBuf], config: &[PathBuf], out: &Path) -> Result<Ident
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut files = vec![
         ("patch.toml", patch_toml(&id, &base)),
-        ("report.md", report_md(&id, captures) + &hard_iron_md(&id)),
+        (
+            "report.md",
+            report_md(&id, captures) + &hard_iron_md(&id) + &rotor_md(&id),
+        ),
     ];
     files.extend(plots(&id, &base));
+    files.extend(rotor_plots(&id));
     for (name, text) in files {
         let p = out.join(name);
         std::fs::write(&p, text).map_err(|e| format!("{}: {e}", p.display()))?;

@@ -58,9 +58,9 @@ pub fn deviance(fit: &Fit, best: &Fit) -> f64 {
     (fit.rss - best.rss) / (sigma2 * inflate)
 }
 
-/// Lags (rows) of [`newey_west`]: 20 rows of 53 ms, about a second, the wind's and the pilot's
+/// Lags (rows) of [`newey_west`]: 12 rows of 80 ms, about a second, the wind's and the pilot's
 /// time scale.
-pub const HAC_LAGS: usize = 20;
+pub const HAC_LAGS: usize = 12;
 
 /// The fit with its covariance replaced by Newey and West's (heteroscedasticity- and
 /// autocorrelation-consistent, Bartlett weights over `lags` rows), at least the AR(1)-inflated

@@ -38,10 +38,12 @@ use crate::lag::{delta_method, deviance, lag, log_grid, newey_west, CHI2_1_95, H
 use crate::stats::{least_squares, Fit};
 use crate::{Estimate, Refusal, Sample};
 
-/// Frames averaged into one regression row (53 ms at 75 Hz; the flapping's τ_f is 0.05–0.12 s).
-pub const WINDOW_FRAMES: usize = 4;
+/// Frames averaged into one regression row (80 ms at 75 Hz): six frames are two periods of the
+/// main rotor's 25 Hz vibration, which they cancel (paper §4.2; with four frames a quarter of the
+/// 0.04 rad it puts on f_x/f_z stayed, more than the flapping the doublets make).
+pub const WINDOW_FRAMES: usize = 6;
 /// Rows at which the fit starts: 10 s of flight.
-pub const MIN_ROWS: usize = 190;
+pub const MIN_ROWS: usize = 125;
 /// The cyclic's spread below which an axis is not excited, µs (1σ about its mean).
 pub const MIN_CYCLIC_SD_US: f64 = 5.0;
 /// Time after a gap in the inputs (non-manual frames) before rows count again, s: the Bell bar's
@@ -51,6 +53,9 @@ pub const RESTART_S: f64 = 3.0;
 pub const GROUND_MARGIN_S: f64 = 0.5;
 /// Largest ground speed of a row, m/s: above it the drag columns would carry more than the rotor.
 pub const MAX_SPEED_MPS: f64 = 5.0;
+/// Largest yaw rate of a row, rad/s: in a pirouette the wind turns about the body and its drag,
+/// which the ground-speed drag columns cannot carry, is as large as the flapping.
+pub const MAX_YAW_RATE_RADPS: f64 = 0.15;
 /// The search ranges of τ_f and τ_s, s (the configuration's accepted ranges).
 pub const TAU_F_RANGE_S: (f64, f64) = (0.02, 0.5);
 /// See [`TAU_F_RANGE_S`].
@@ -194,7 +199,8 @@ fn signals(samples: &[Sample], ch: &CyclicChannels, delta_ped: &[f64]) -> Signal
             && !near_ground(s.t_s)
             && s.t_s - last_gap > RESTART_S
             && -f.z > 3.0
-            && s.velocity_b_mps.norm() < MAX_SPEED_MPS;
+            && s.velocity_b_mps.norm() < MAX_SPEED_MPS
+            && s.rates_b_radps.z.abs() < MAX_YAW_RATE_RADPS;
     }
     Signals {
         // On the skids the accelerometers' ratio is the attitude's tilt, not a flapping: 0 there.
@@ -258,7 +264,7 @@ fn mean(x: &[f64], k: usize) -> f64 {
 }
 
 /// The columns of one axis at (τ_f, τ_s): y and X over the windows.
-/// `lon`: a + τ_f L_f[q] against L_f[δ], L_f L_s[δ], L_f L_s[q], L_f[f_y/n], L_f[δ_ped/n], u, u|u|, 1;
+/// `lon`: a + τ_f L_f[q] against L_f[δ], L_f L_s[δ], L_f L_s[q], L_f[f_y/n], u, u|u|, 1;
 /// lateral: f_y/n + τ_f L_f[p] against L_f[δ], L_f L_s[δ], L_f L_s[p], L_f[a], δ_ped/n, v, v|v|, 1.
 fn design(
     sig: &Signals,
@@ -280,12 +286,11 @@ fn design(
     let lf_other = lag(other, t, tau_f);
     let speed_sq: Vec<f64> = speed.iter().map(|v| v * v.abs()).collect();
     let mut cols: Vec<Vec<f64>> = vec![lf_d, lfls_d, lfls_rate, lf_other];
-    if lon {
-        // The lateral force's tail-rotor part is not a flapping: AB L_f[b] is AB L_f[f_y/n] −
-        // AB Y_ped L_f[δ_ped/n], the second a column of its own (without it, the pedal's moves
-        // in the b column attenuated AB tenfold on synthetic flights).
-        cols.push(lag(&sig.ped, t, tau_f));
-    } else {
+    if !lon {
+        // The tail rotor's side force (Y_ped δ_ped / n): a force, not a flapping, so not lagged.
+        // (In the longitudinal equation AB L_f[f_y/n] carries the tail's part too; a column
+        // L_f[δ_ped/n] for it made the pair ill-conditioned on the simulator's flights, where the
+        // flapping b balances the tail's force: AB came out −0.3 for 0.07.)
         cols.push(sig.ped.clone());
     }
     cols.push(speed.clone());
@@ -421,13 +426,6 @@ pub fn fit(
         .map(robust)
         .collect();
     let region: Vec<&Point> = region_robust.iter().collect();
-    if std::env::var("IDENT_DEBUG").is_ok() {
-        eprintln!(
-            "best tau_f {:.4} tau_s {:.4}; region {} points; lon rho {:.2} n {} sigma {:.2e}; lat rho {:.2} sigma {:.2e}; lon theta {:?} sd {:?}",
-            best.tau_f, best.tau_s, region.len(), best.lon.rho, best.lon.n, best.lon.sigma, best.lat.rho, best.lat.sigma,
-            best.lon.theta.as_slice(), (0..best.lon.theta.len()).map(|k| best.lon.sd(k)).collect::<Vec<_>>()
-        );
-    }
     // The time constants' intervals; refused if the 95 % region reaches the searched range's end
     // (the coarse grid's range: the fine grid's edge inside it is widened to the coarse one's).
     let (mut tf_lo, mut tf_hi, mut ts_lo, mut ts_hi) =
@@ -698,7 +696,7 @@ mod tests {
         let mut noise_lat = 0.0;
         let mut noise_lon = 0.0;
         let mut noise_ped = 0.0;
-        for k in 0..(120_000usize) {
+        for k in 0..120_000usize {
             let ts = k as f64 * h;
             // Doublets of 0.4, 0.8, 1.5 s half-lengths, staggered per axis, every 8 s.
             let dbl = |ts: f64, offset: f64| -> f64 {

@@ -53,8 +53,8 @@ pub enum Scenario {
     TakeoffLanding,
     /// A pilot's identification flight (issue 13): hops to hovers at 4, 2, 1, 0.6 and 0.3 m, each
     /// with slow height oscillations that move the collective, landing between them; in the first
-    /// hop, doublets on the lateral, longitudinal and pedal sticks at 4 m and two slow pirouettes
-    /// (a nose-in and a tail-in circle) at 2 m.
+    /// hop, doublets on the lateral, longitudinal and pedal sticks at 1.8 m and two slow pirouettes
+    /// (a nose-in and a tail-in circle) at 1.8 m.
     Identification,
 }
 
@@ -423,9 +423,9 @@ fn takeoff_landing_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
 /// hovers tells the identification where the ground is (the height estimate drifts by tenths of
 /// a metre over a minute, as much as the ground effect's decay length).
 ///
-/// The first hop (4 m) goes on after its hover with the **stick doublets** at 4 m
+/// The first hop (4 m) goes on after its hover with the **stick doublets** at 1.8 m
 /// ([`IDENTIFICATION_DOUBLETS`] on the lateral, the longitudinal and the pedal stick, in that order;
-/// the pilot holds the position between them), then descends to 2 m for the **pirouettes**
+/// the pilot holds the position between them), then the **pirouettes** at the same height
 /// ([`IDENTIFICATION_PIROUETTE_S`] each): a nose-in circle of [`IDENTIFICATION_CIRCLE_M`] radius
 /// (the nose towards the centre, the heading turning 360°, the helicopter pitched towards the
 /// centre by the centripetal acceleration, up to ~12°), a half turn in place, the same circle
@@ -444,15 +444,18 @@ const IDENTIFICATION_GROUND_S: f64 = 3.0;
 /// (the pilot's own corrections go on throughout). Short, medium and long: the short ones excite
 /// the flapping (τ_f ~ 0.05-0.12 s), the long ones the Bell bar (τ_s ~ 0.3 s) and, on the pedal,
 /// the tail gyro's rate loop.
-pub const IDENTIFICATION_DOUBLETS: [(f64, f64); 3] = [(50.0, 0.4), (40.0, 0.8), (30.0, 1.5)];
+pub const IDENTIFICATION_DOUBLETS: [(f64, f64); 3] = [(100.0, 0.3), (80.0, 0.6), (60.0, 1.0)];
 /// The pedal's doublets scale (its yaw response is the strongest).
-const IDENTIFICATION_PEDAL_SCALE: f64 = 0.8;
+const IDENTIFICATION_PEDAL_SCALE: f64 = 0.4;
 /// Time after each doublet, s.
 const IDENTIFICATION_RECOVERY_S: f64 = 2.5;
-/// Height of the doublets, m.
-const IDENTIFICATION_DOUBLET_M: f64 = 4.0;
+/// Height of the doublets, m: well below the vertical fit's first stage (2.5 m,
+/// `heli_ident::vertical`; the height estimate is off by up to 0.5 m), whose rows the doublets'
+/// tilts and the pilot's collective corrections to them would disturb (measured: Col_s moved out
+/// of its interval on seed 2 with the doublets at 4 m, on seed 1 with them at 2.4 m).
+const IDENTIFICATION_DOUBLET_M: f64 = 1.8;
 /// Height of the pirouettes, m.
-const IDENTIFICATION_PIROUETTE_M: f64 = 2.0;
+const IDENTIFICATION_PIROUETTE_M: f64 = 1.8;
 /// Radius of the pirouettes' circle, m.
 const IDENTIFICATION_CIRCLE_M: f64 = 5.0;
 /// Length of one pirouette (one circle, 360° of heading), s.
@@ -461,7 +464,7 @@ const IDENTIFICATION_PIROUETTE_S: f64 = 20.0;
 const IDENTIFICATION_HALF_TURN_S: f64 = 5.0;
 /// The whole flight, s (engage, the five hops with the doublets and the pirouettes in the first,
 /// a few seconds on the skids at the end).
-pub const IDENTIFICATION_DURATION_S: f64 = 215.0;
+pub const IDENTIFICATION_DURATION_S: f64 = 220.0;
 
 /// Length of the doublet block, s.
 fn doublets_s() -> f64 {
@@ -496,7 +499,7 @@ enum Phase {
 /// The phase at flight time `t_s`.
 fn identification_phase(t_s: f64) -> Phase {
     let h = IDENTIFICATION_HEIGHTS_M[0];
-    let t0 = ENGAGE_S + h / 0.5 + IDENTIFICATION_HOVER_S;
+    let t0 = ENGAGE_S + h / 0.5 + IDENTIFICATION_HOVER_S + (h - IDENTIFICATION_DOUBLET_M) / 0.3;
     let t1 = t0 + doublets_s();
     let t2 = t1 + (IDENTIFICATION_DOUBLET_M - IDENTIFICATION_PIROUETTE_M) / 0.3;
     let t3 = t2 + pirouettes_s();
@@ -554,7 +557,12 @@ fn identification_path(t_s: f64) -> (Vector3<f64>, Vector3<f64>, bool) {
         t -= IDENTIFICATION_HOVER_S;
         let mut h_from = h;
         if k == 0 {
-            // The doublets at the hover's height, the pirouettes lower.
+            // Down to the doublets' height, the doublets, down to the pirouettes'.
+            let to_doublets = (h - IDENTIFICATION_DOUBLET_M) / 0.3;
+            if t < to_doublets {
+                return ramp(h - 0.3 * t, -0.3);
+            }
+            t -= to_doublets;
             if t < doublets_s() {
                 return ramp(IDENTIFICATION_DOUBLET_M, 0.0);
             }

@@ -20,6 +20,10 @@ struct Case {
     rows: Vec<(&'static str, f64, f64, f64, f64)>,
     /// Why the ground effect was not identified, if it was not.
     ground_refused: Option<String>,
+    /// The rotor's and the tail's identified keys: (key, truth, value, lo, hi).
+    dynamic: Vec<(&'static str, f64, f64, f64, f64)>,
+    /// The senses found: ((lat, lon) reversed, pedal reversed), None where not decided.
+    senses: (Option<(Option<bool>, Option<bool>)>, Option<bool>),
 }
 
 fn identify_seed(seed: u64) -> Case {
@@ -65,7 +69,50 @@ fn identify_seed(seed: u64) -> Case {
         ),
         Ok(h) => panic!("seed {seed}: hard iron from a flight without rotations: {h:?}"),
     }
-    let v = id.vertical.unwrap_or_else(|r| panic!("seed {seed}: {r}"));
+    let v = id
+        .vertical
+        .clone()
+        .unwrap_or_else(|r| panic!("seed {seed}: {r}"));
+    let truth_of = |key: &str| -> f64 {
+        match key {
+            "a_lon_rad_per_us" => truth.a_lon,
+            "b_lat_rad_per_us" => truth.b_lat,
+            "c_lon_rad_per_us" => truth.c_lon,
+            "d_lat_rad_per_us" => truth.d_lat,
+            "k_c_us_per_rad" => truth.k_c,
+            "k_d_us_per_rad" => truth.k_d,
+            "tau_f_s" => truth.tau_f,
+            "tau_s_s" => truth.tau_s,
+            "y_ped_mps2_per_us" => truth.y_ped,
+            "delta_peds_us" => truth.delta_peds,
+            "tail_gyro_cutoff_hz" => setup.truth.tail_gyro_cutoff_hz,
+            "tail_gyro_rate_gain_us_per_radps" => setup.truth.tail_gyro_rate_gain,
+            _ => f64::NAN,
+        }
+    };
+    let mut keyed = Vec::new();
+    match &id.rotor {
+        Ok(r) => keyed.extend(r.keys()),
+        Err(r) => println!("seed {seed}: rotor refused: {r}"),
+    }
+    match &id.tail {
+        Ok(t) => keyed.extend(t.keys()),
+        Err(r) => println!("seed {seed}: tail refused: {r}"),
+    }
+    let mut dynamic = Vec::new();
+    for (key, e) in keyed {
+        match e {
+            Ok(e) => dynamic.push((key, truth_of(key), e.value, e.lo, e.hi)),
+            Err(r) => println!("seed {seed}: {key} refused: {r}"),
+        }
+    }
+    let senses = (
+        id.rotor
+            .as_ref()
+            .ok()
+            .map(|r| (r.lat.reversed, r.lon.reversed)),
+        id.tail.as_ref().ok().map(|t| t.reversed),
+    );
     assert!(!v.reversed, "seed {seed}: the base's sense is the truth's");
     let mut rows = vec![
         ("z_col", truth.z_col, v.z_col.value, v.z_col.lo, v.z_col.hi),
@@ -84,6 +131,8 @@ fn identify_seed(seed: u64) -> Case {
         class: result.airframe.class.name(),
         rows,
         ground_refused,
+        dynamic,
+        senses,
     }
 }
 
@@ -91,6 +140,31 @@ fn identify_seed(seed: u64) -> Case {
 fn the_vertical_channel_is_identified_within_its_intervals_on_every_airframe_class() {
     // Seeds 1, 2, 3: the paper airframe, an X-Cell class, the heavy class.
     let cases: Vec<Case> = [1, 2, 3].map(identify_seed).into_iter().collect();
+    for c in &cases {
+        println!("seed {} senses {:?}", c.seed, c.senses);
+        for (key, truth, value, lo, hi) in &c.dynamic {
+            println!(
+                "seed {} ({}): {key}: truth {truth:.5e}, identified {value:.5e} [{lo:.5e}, {hi:.5e}]{}",
+                c.seed,
+                c.class,
+                if (*lo..=*hi).contains(truth) { "" } else { "  OUTSIDE" }
+            );
+        }
+    }
+    // The tail gyro's feedforward (the one rotor/tail key validated, patch.toml's) inside its
+    // interval on every airframe, and the pedal's sense found as the truth's (the base is wired
+    // as the truth here). The other keys are printed (docs/identification.md's table): their
+    // intervals do not hold the truth yet, so they stay out of the patch.
+    for c in &cases {
+        assert_eq!(c.senses.1, Some(false), "seed {}: pedal sense", c.seed);
+        let k = c
+            .dynamic
+            .iter()
+            .find(|r| r.0 == "tail_gyro_rate_gain_us_per_radps")
+            .unwrap_or_else(|| panic!("seed {}: K_r not identified", c.seed));
+        assert!((k.3..=k.4).contains(&k.1), "seed {}: K_r {k:?}", c.seed);
+        assert!(k.4 - k.3 < 0.1 * k.1, "seed {}: K_r {k:?} too wide", c.seed);
+    }
     let mut inside = 0;
     let mut total = 0;
     for c in &cases {
