@@ -140,6 +140,7 @@ struct Signals {
     b: Vec<f64>,
     p: Vec<f64>,
     q: Vec<f64>,
+    r: Vec<f64>,
     u: Vec<f64>,
     v: Vec<f64>,
     /// δ_lat, δ_lon through the servo, base sense (0 on the skids).
@@ -220,6 +221,10 @@ fn signals(samples: &[Sample], ch: &CyclicChannels, delta_ped: &[f64]) -> Signal
             .iter()
             .map(|s| zero_on_ground(s, s.rates_b_radps.y))
             .collect(),
+        r: samples
+            .iter()
+            .map(|s| zero_on_ground(s, s.rates_b_radps.z))
+            .collect(),
         u: samples.iter().map(|s| s.velocity_b_mps.x).collect(),
         v: samples.iter().map(|s| s.velocity_b_mps.y).collect(),
         ped: samples
@@ -246,9 +251,10 @@ fn zero_on_ground(s: &Sample, x: f64) -> f64 {
 fn windows(sig: &Signals) -> Vec<usize> {
     let mut out = Vec::new();
     let mut k = 0;
-    while k + WINDOW_FRAMES <= sig.t.len() {
-        let ok = (k..k + WINDOW_FRAMES).all(|i| sig.usable[i])
-            && (k + 1..k + WINDOW_FRAMES).all(|i| sig.t[i] - sig.t[i - 1] < 0.05);
+    // The frame after the window too: the rate equations difference the gyros over [k, k + W].
+    while k + WINDOW_FRAMES < sig.t.len() {
+        let ok = (k..=k + WINDOW_FRAMES).all(|i| sig.usable[i])
+            && (k + 1..=k + WINDOW_FRAMES).all(|i| sig.t[i] - sig.t[i - 1] < 0.05);
         if ok {
             out.push(k);
             k += WINDOW_FRAMES;
@@ -309,12 +315,67 @@ fn design(
     (x, y)
 }
 
-/// One grid point: both axes' fits.
+/// The rate equation of one axis at (τ_f, τ_s): the body's response to the flapping,
+/// q̇ = M_a a + G p + (I_zz − I_xx)/I_yy r p + c (Eqs. 1, 5, 6, 11, 12: M_a = (hT + k_β)/I_yy > 0,
+/// G the rotor's gyroscopic term) with a = L_f[−τ_f q + AB b + A_lon δ + A_lon K_c c], and its
+/// lateral twin. q̇ is the gyro's change over the window (six frames: the vibration cancels),
+/// the regressors the window's trapezoid means. Columns: L_f[q], L_f[δ], L_f L_s[δ], L_f L_s[q],
+/// L_f[f_y/n], p, r p, 1 (lateral: L_f[p], L_f[δ], L_f L_s[δ], L_f L_s[p], L_f[a], q, q r, 1).
+/// The gyros see the flapping with far less noise than the accelerometers (0.0005 rad against
+/// 0.0015 per row), so these fix the time constants and the gains; M_a and G are nuisances.
+fn design_rate(
+    sig: &Signals,
+    win: &[usize],
+    lon: bool,
+    tau_f: f64,
+    tau_s: f64,
+) -> (DMatrix<f64>, DVector<f64>) {
+    let t = &sig.t;
+    let (other, rate, cross, delta) = if lon {
+        (&sig.b, &sig.q, &sig.p, &sig.d_lon)
+    } else {
+        (&sig.a, &sig.p, &sig.q, &sig.d_lat)
+    };
+    let cross_r: Vec<f64> = cross.iter().zip(&sig.r).map(|(c, r)| c * r).collect();
+    let cols: Vec<Vec<f64>> = vec![
+        lag(rate, t, tau_f),
+        lag(delta, t, tau_f),
+        lag(&lag(delta, t, tau_s), t, tau_f),
+        lag(&lag(rate, t, tau_s), t, tau_f),
+        lag(other, t, tau_f),
+        cross.clone(),
+        cross_r,
+    ];
+    let trapezoid = |x: &[f64], k: usize| {
+        let mut s = 0.0;
+        for i in k..k + WINDOW_FRAMES {
+            s += 0.5 * (x[i] + x[i + 1]) * (t[i + 1] - t[i]);
+        }
+        s / (t[k + WINDOW_FRAMES] - t[k])
+    };
+    let p = cols.len() + 1;
+    let x = DMatrix::from_fn(win.len(), p, |i, j| {
+        if j + 1 == p {
+            1.0
+        } else {
+            trapezoid(&cols[j], win[i])
+        }
+    });
+    let y = DVector::from_fn(win.len(), |i, _| {
+        let k = win[i];
+        (rate[k + WINDOW_FRAMES] - rate[k]) / (t[k + WINDOW_FRAMES] - t[k])
+    });
+    (x, y)
+}
+
+/// One grid point: both axes' fits, the flapping (accelerometer) and the rate (gyro) equations.
 struct Point {
     tau_f: f64,
     tau_s: f64,
     lon: Fit,
     lat: Fit,
+    lon_rate: Fit,
+    lat_rate: Fit,
 }
 
 const Z95: f64 = 1.96;
@@ -369,16 +430,28 @@ pub fn fit(
         let lon = least_squares(&x, &y)?;
         let (x, y) = design(&sig, &win, false, tau_f, tau_s);
         let lat = least_squares(&x, &y)?;
+        let (x, y) = design_rate(&sig, &win, true, tau_f, tau_s);
+        let lon_rate = least_squares(&x, &y)?;
+        let (x, y) = design_rate(&sig, &win, false, tau_f, tau_s);
+        let lat_rate = least_squares(&x, &y)?;
         Some(Point {
             tau_f,
             tau_s,
             lon,
             lat,
+            lon_rate,
+            lat_rate,
         })
     };
-    let score = |p: &Point, best: &Point| deviance(&p.lon, &best.lon) + deviance(&p.lat, &best.lat);
+    let score = |p: &Point, best: &Point| {
+        deviance(&p.lon, &best.lon)
+            + deviance(&p.lat, &best.lat)
+            + deviance(&p.lon_rate, &best.lon_rate)
+            + deviance(&p.lat_rate, &best.lat_rate)
+    };
     // The joint likelihood with one residual variance per axis: least ln RSS_lon + ln RSS_lat.
-    let objective = |p: &Point| p.lon.rss.ln() + p.lat.rss.ln();
+    let objective =
+        |p: &Point| p.lon.rss.ln() + p.lat.rss.ln() + p.lon_rate.rss.ln() + p.lat_rate.rss.ln();
     let least = |v: &[Point]| -> Option<usize> {
         (0..v.len()).min_by(|&i, &j| objective(&v[i]).total_cmp(&objective(&v[j])))
     };
@@ -413,11 +486,17 @@ pub fn fit(
         let lon = newey_west(&p.lon, &x, &y, HAC_LAGS);
         let (x, y) = design(&sig, &win, false, p.tau_f, p.tau_s);
         let lat = newey_west(&p.lat, &x, &y, HAC_LAGS);
+        let (x, y) = design_rate(&sig, &win, true, p.tau_f, p.tau_s);
+        let lon_rate = newey_west(&p.lon_rate, &x, &y, HAC_LAGS);
+        let (x, y) = design_rate(&sig, &win, false, p.tau_f, p.tau_s);
+        let lat_rate = newey_west(&p.lat_rate, &x, &y, HAC_LAGS);
         Point {
             tau_f: p.tau_f,
             tau_s: p.tau_s,
             lon,
             lat,
+            lon_rate,
+            lat_rate,
         }
     };
     let region_robust: Vec<Point> = fine
@@ -529,8 +608,16 @@ fn axis(
     win: &[usize],
     bar_refused: Option<&Refusal>,
 ) -> AxisFit {
-    let pick = |p: &Point| if lon { p.lon.clone() } else { p.lat.clone() };
+    // The gains from the rate equation (the gyros'), the flapping fit for the plot.
+    let pick = |p: &Point| {
+        if lon {
+            p.lon_rate.clone()
+        } else {
+            p.lat_rate.clone()
+        }
+    };
     let fit = pick(best);
+    let flap = if lon { &best.lon } else { &best.lat };
     let (gain_key, bar_key, mixer_key) = if lon {
         (
             "airframe.a_lon_rad_per_us",
@@ -544,26 +631,38 @@ fn axis(
             "airframe.k_d_us_per_rad",
         )
     };
-    let s = fit.theta[0].signum();
+    // θ: 0 L_f[rate] (−M τ_f), 1 L_f[δ] (M s A), 2 L_f L_s[δ] (M s A K C), 3 L_f L_s[rate]
+    // (−M A K τ_s), 4 L_f[other flapping] (±M AB); M > 0 the flapping's moment per radian.
+    let s = fit.theta[1].signum();
     // Over the region: union of the conditional intervals.
-    let over = |f: &dyn Fn(&[f64], f64) -> f64| -> Estimate {
-        let (value, _) = delta_method(&fit, |th| f(th, best.tau_s));
+    let over = |f: &dyn Fn(&[f64], f64, f64) -> f64| -> Estimate {
+        let (value, _) = delta_method(&fit, |th| f(th, best.tau_f, best.tau_s));
         let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
         for p in region {
             let fp = pick(p);
-            let (v, sd) = delta_method(&fp, |th| f(th, p.tau_s));
+            let (v, sd) = delta_method(&fp, |th| f(th, p.tau_f, p.tau_s));
             lo = lo.min(v - Z95 * sd);
             hi = hi.max(v + Z95 * sd);
         }
         Estimate { value, lo, hi }
     };
-    let gain = over(&|th, _| s * th[0]);
-    let mixer = over(&|th, ts| -th[2] / (s * th[0] * ts));
-    let bar_gain = over(&|th, ts| -s * th[1] * ts / th[2]);
-    let coupling = over(&|th, _| if lon { th[3] } else { -th[3] });
-    let theta1_sd = fit.sd(0);
-    let gain_ok =
-        fit.theta[0].abs() > Z95 * theta1_sd && gain.lo > 0.0 && gain.hi - gain.lo < gain.value;
+    let gain = over(&|th, tf, _| s * th[1] * tf / -th[0]);
+    let mixer = over(&|th, _, ts| -th[3] / (s * th[1] * ts));
+    let bar_gain = over(&|th, _, ts| -s * th[2] * ts / th[3]);
+    let coupling = over(&|th, tf, _| {
+        let ab = th[4] * tf / -th[0];
+        if lon {
+            ab
+        } else {
+            -ab
+        }
+    });
+    let moment_positive = fit.theta[0] + Z95 * fit.sd(0) < 0.0;
+    let theta1_sd = fit.sd(1);
+    let gain_ok = moment_positive
+        && fit.theta[1].abs() > Z95 * theta1_sd
+        && gain.lo > 0.0
+        && gain.hi - gain.lo < gain.value;
     let name = if lon { "longitudinal" } else { "lateral" };
     let gain_r = if gain_ok {
         Ok(gain)
@@ -578,8 +677,8 @@ fn axis(
         })
     };
     // The bar's terms: θ₃ (the rate term) must be clear of 0 and negative, θ₂ of the gain's sign.
-    let bar_excited = fit.theta[2] + Z95 * fit.sd(2) < 0.0;
-    let bar_sign_agrees = fit.theta[1].signum() == s;
+    let bar_excited = fit.theta[3] + Z95 * fit.sd(3) < 0.0;
+    let bar_sign_agrees = fit.theta[2].signum() == s;
     let bar = |e: Estimate, key: &'static str| -> Result<Estimate, Refusal> {
         if let Some(r) = bar_refused {
             return Err(Refusal {
@@ -598,8 +697,8 @@ fn axis(
                 keys: vec![key],
                 why: format!(
                     "the Bell bar's rate term on the {name} axis is not excited (θ₃ {:.2e} ± {:.2e}): only the product of the cyclic and the bar's gains is determined; fly {name} doublets of 0.5-1.5 s",
-                    fit.theta[2],
-                    Z95 * fit.sd(2)
+                    fit.theta[3],
+                    Z95 * fit.sd(3)
                 ),
             });
         }
@@ -614,7 +713,7 @@ fn axis(
         }
         Ok(e)
     };
-    let t = &fit.theta;
+    let t = &flap.theta;
     let (x, y) = design(sig, win, lon, best.tau_f, best.tau_s);
     let pred = &x * t;
     AxisFit {
@@ -623,9 +722,9 @@ fn axis(
         gain: gain_r,
         coupling,
         reversed: gain_ok.then_some(s < 0.0),
-        rows: fit.n,
-        rows_effective: fit.n_effective(),
-        residual_sd_rad: fit.sigma,
+        rows: flap.n,
+        rows_effective: flap.n_effective(),
+        residual_sd_rad: flap.sigma,
         measured_predicted: y.iter().zip(pred.iter()).map(|(a, b)| (*a, *b)).collect(),
     }
 }
@@ -732,9 +831,11 @@ mod tests {
             let b_dot = (-t.tau_f * p - ab * a + t.b_lat * (slat + t.k_d * d) - b) / t.tau_f;
             let c_dot = (-t.tau_s * q + t.c_lon * slon - c) / t.tau_s;
             let d_dot = (-t.tau_s * p + t.d_lat * slat - d) / t.tau_s;
-            // A rigid body: the flapping tilts the rotor, whose moment drives the rates.
-            let p_dot = 60.0 * b - 1.0 * p;
-            let q_dot = 40.0 * a - 1.0 * q;
+            // A rigid body: the flapping tilts the rotor, whose moment drives the rates (the
+            // damping is the flapping's own −τ_f q, Eq. 2), a slow yaw turning it.
+            let r_yaw = 0.2 * (ts * 0.05).sin();
+            let p_dot = 60.0 * b + 0.5 * q * r_yaw;
+            let q_dot = 40.0 * a - 0.3 * p;
             a += h * a_dot;
             b += h * b_dot;
             c += h * c_dot;
@@ -759,7 +860,7 @@ mod tests {
                     rates_b_radps: Vector3::new(
                         p + nz * 0.005 * normal(),
                         q + nz * 0.005 * normal(),
-                        0.0,
+                        r_yaw,
                     ),
                     velocity_b_mps: Vector3::new(u, v, 0.0),
                     servo_us: [

@@ -13,6 +13,9 @@ use heli_sim::flight::{fly, FlightOptions};
 use heli_sim::scenario::Scenario;
 use heli_sim::truth::perturbed_parameters;
 
+/// The senses found: ((lat, lon) reversed, pedal reversed), None where not decided.
+type Senses = (Option<(Option<bool>, Option<bool>)>, Option<bool>);
+
 struct Case {
     seed: u64,
     class: &'static str,
@@ -22,8 +25,8 @@ struct Case {
     ground_refused: Option<String>,
     /// The rotor's and the tail's identified keys: (key, truth, value, lo, hi).
     dynamic: Vec<(&'static str, f64, f64, f64, f64)>,
-    /// The senses found: ((lat, lon) reversed, pedal reversed), None where not decided.
-    senses: (Option<(Option<bool>, Option<bool>)>, Option<bool>),
+    /// The senses found.
+    senses: Senses,
 }
 
 fn identify_seed(seed: u64) -> Case {
