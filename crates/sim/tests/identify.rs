@@ -1,8 +1,11 @@
 //! Identification where the truth is known (issue 13): the simulator flies its identification
-//! flight (hovers at 4, 2, 1, 0.6, 0.3 m with the collective moving) on airframes of every class
-//! of the family, with their parameters perturbed from the nominal; `nav-daemon identify`'s code
-//! fits the vertical channel from the link recording alone, and each identified parameter's 95 %
-//! interval must hold the truth's value. The ground effect is refused, naming why: our height
+//! flight (hovers at 4, 2, 1, 0.6, 0.3 m with the collective moving, stick doublets and two
+//! pirouettes at 1.8 m) on airframes of every class of the family, with their parameters
+//! perturbed from the nominal; `nav-daemon identify`'s code fits the vertical channel, the tail
+//! and the cyclic map from the link recording alone. The vertical channel's and the tail gyro's
+//! feedforward's 95 % intervals must hold the truth, and the pedal's sense must be found (also
+//! over a base configured the other way round); the cyclic map's and the other tail keys'
+//! figures are printed (docs/identification.md's table: not validated, not patched). The ground effect is refused, naming why: our height
 //! near the ground (barometer and GPS through the kinematic filter) is good to ~0.4 m, as much as
 //! the decay length Z_GE (docs/identification.md).
 
@@ -50,7 +53,14 @@ fn identify_seed(seed: u64) -> Case {
     // The user's base configuration: the airframe as flown (its nominal values and conventions).
     let base = nav_daemon::settings::load_layers(&[dir.join("daemon.toml")], None).expect("base");
     let id = nav_daemon::identify::identify(&[dir.join("link.cap")], &base).expect("identify");
+    // The sense is found, not assumed: over a base whose pedal is configured the other way round
+    // (the same capture), the tail fit finds it reversed, with the same feedforward.
+    // (One airframe: a second identification costs 10 s.)
+    if seed == 1 {
+        flipped_pedal(seed, &dir, &base, setup.truth.tail_gyro_rate_gain);
+    }
     let _ = std::fs::remove_dir_all(&dir);
+
     // The plots: Fig. 9 (points, the base file's law) and measured against predicted.
     let plots = nav_daemon::identify::plots(&id, &base);
     assert_eq!(plots.len(), 2, "seed {seed}");
@@ -63,8 +73,8 @@ fn identify_seed(seed: u64) -> Case {
             "seed {seed}: {name}"
         );
     }
-    // The identification flight holds its heading: its samples lie on a circle, not a sphere, and
-    // the hard iron is refused, naming why.
+    // The identification flight's pirouettes tilt the helicopter by at most ~15°: its samples lie
+    // near a band, not over a sphere, and the hard iron is refused, naming why.
     match &id.hard_iron {
         Err(r) => assert!(
             r.why.contains("rotations about at least two axes"),
@@ -106,7 +116,11 @@ fn identify_seed(seed: u64) -> Case {
     for (key, e) in keyed {
         match e {
             Ok(e) => dynamic.push((key, truth_of(key), e.value, e.lo, e.hi)),
-            Err(r) => println!("seed {seed}: {key} refused: {r}"),
+            Err(r) => println!(
+                "seed {seed}: {key}: truth {:.5e}, refused: {}",
+                truth_of(key),
+                r.why
+            ),
         }
     }
     let senses = (
@@ -137,6 +151,39 @@ fn identify_seed(seed: u64) -> Case {
         dynamic,
         senses,
     }
+}
+
+/// Identifies `dir`'s capture again over `base` with its pedal configured the other way round:
+/// the tail fit must find the pedal reversed (and the patch flip it), with the same feedforward.
+fn flipped_pedal(
+    seed: u64,
+    dir: &std::path::Path,
+    base: &nav_daemon::settings::Settings,
+    truth_k_r: f64,
+) {
+    let mut flipped = base.clone();
+    flipped.ekf.params.pwm_reversed[3] = !flipped.ekf.params.pwm_reversed[3];
+    let id_flipped =
+        nav_daemon::identify::identify(&[dir.join("link.cap")], &flipped).expect("identify");
+    let tail_flipped = id_flipped
+        .tail
+        .as_ref()
+        .unwrap_or_else(|r| panic!("seed {seed}: {r}"));
+    assert!(
+        tail_flipped.reversed,
+        "seed {seed}: a flipped pedal not found"
+    );
+    let patch = nav_daemon::identify::patch_toml(&id_flipped, &flipped);
+    assert!(
+        patch.contains("pwm_reversed") && patch.contains("ped"),
+        "seed {seed}: {patch}"
+    );
+    let k_flipped = tail_flipped
+        .rate_gain
+        .clone()
+        .expect("gyro")
+        .unwrap_or_else(|r| panic!("seed {seed}: {r}"));
+    assert!(k_flipped.contains(truth_k_r), "seed {seed}: {k_flipped:?}");
 }
 
 #[test]
