@@ -55,6 +55,15 @@ fn identify_seed(seed: u64) -> Case {
     let id = nav_daemon::identify::identify(&[dir.join("link.cap")], &base).expect("identify");
     // The sense is found, not assumed: over a base whose pedal is configured the other way round
     // (the same capture), the tail fit finds it reversed, with the same feedforward.
+    // The patch loads over the base, and carries the validated feedforward.
+    let patch = nav_daemon::identify::patch_toml(&id, &base);
+    assert!(
+        patch.contains("tail_gyro_rate_gain_us_per_radps"),
+        "seed {seed}: {patch}"
+    );
+    std::fs::write(dir.join("patch.toml"), &patch).expect("patch");
+    nav_daemon::settings::load_layers(&[dir.join("daemon.toml"), dir.join("patch.toml")], None)
+        .unwrap_or_else(|e| panic!("seed {seed}: the patch does not load: {e}\n{patch}"));
     // (One airframe: a second identification costs 10 s.)
     if seed == 1 {
         flipped_pedal(seed, &dir, &base, setup.truth.tail_gyro_rate_gain);
