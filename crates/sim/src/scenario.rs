@@ -667,6 +667,8 @@ pub struct SkilledPilot {
     sticks: fn(f64) -> [f64; 4],
     /// The airframe as the pilot knows it (its channels' senses).
     airframe: Parameters,
+    /// Per axis, the δ the pilot holds during a doublet (his own stick when it started).
+    held: [Option<f64>; 4],
 }
 
 /// No heading change.
@@ -722,6 +724,7 @@ impl SkilledPilot {
             yaw: no_yaw,
             sticks: no_sticks,
             airframe: *airframe,
+            held: [None; 4],
         })
     }
 }
@@ -755,8 +758,12 @@ impl Pilot for SkilledPilot {
             for (k, slot) in w.iter_mut().enumerate().take(5) {
                 let mut width = f64::from(pwm_us[k]);
                 if k < 4 && added[k] != 0.0 {
-                    let delta = self.airframe.delta_of_pwm(k, width) + added[k];
-                    width = self.airframe.pwm_of_delta(k, delta).clamp(1000.0, 2000.0);
+                    // An open-loop doublet: on its axis the pilot holds his stick where it was
+                    // when it started (the doublet on top), and corrects again after it.
+                    let own = *self.held[k].get_or_insert(self.airframe.delta_of_pwm(k, width));
+                    width = self.airframe.pwm_of_delta(k, own + added[k]).clamp(1000.0, 2000.0);
+                } else if k < 4 {
+                    self.held[k] = None;
                 }
                 *slot = width.round() as u16;
             }
