@@ -425,7 +425,14 @@ pub fn fit(
             });
         }
     }
+    // The Bell bar is slower than the blades' flapping (τ_s > τ_f on every rotor: its paddles
+    // are far lighter in aerodynamic damping per inertia): the grid keeps to τ_s > 1.5 τ_f,
+    // where the model is not symmetric in the two lags' roles. Without it the X-Cell class's
+    // flight (τ_f 0.04 s, τ_s 0.26 s) found the swapped pair (0.22, 0.065).
     let eval = |tau_f: f64, tau_s: f64| -> Option<Point> {
+        if tau_s <= 1.5 * tau_f {
+            return None;
+        }
         let (x, y) = design(&sig, &win, true, tau_f, tau_s);
         let lon = least_squares(&x, &y)?;
         let (x, y) = design(&sig, &win, false, tau_f, tau_s);

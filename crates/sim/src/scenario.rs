@@ -761,7 +761,10 @@ impl Pilot for SkilledPilot {
                     // An open-loop doublet: on its axis the pilot holds his stick where it was
                     // when it started (the doublet on top), and corrects again after it.
                     let own = *self.held[k].get_or_insert(self.airframe.delta_of_pwm(k, width));
-                    width = self.airframe.pwm_of_delta(k, own + added[k]).clamp(1000.0, 2000.0);
+                    width = self
+                        .airframe
+                        .pwm_of_delta(k, own + added[k])
+                        .clamp(1000.0, 2000.0);
                 } else if k < 4 {
                     self.held[k] = None;
                 }
