@@ -440,8 +440,11 @@ const IDENTIFICATION_PERIOD_S: f64 = 3.0;
 /// Time on the skids between hops, s.
 const IDENTIFICATION_GROUND_S: f64 = 3.0;
 /// The doublets of each stick, (amplitude µs of δ, half-length s): a doublet is +amplitude for the
-/// half-length, −amplitude for as long, then [`IDENTIFICATION_RECOVERY_S`] with the stick back
-/// (the pilot's own corrections go on throughout). Short, medium and long: the short ones excite
+/// half-length, −amplitude for as long, then [`IDENTIFICATION_RECOVERY_S`] with the stick back.
+/// Open loop: on the doublet's axis the pilot holds his own stick where it was when the doublet
+/// started and corrects again after it (a pilot who corrects through a doublet makes the cyclic
+/// feedback of the rates, and the rotor's time constants cannot be told apart:
+/// docs/identification.md). Short, medium and long: the short ones excite
 /// the flapping (τ_f ~ 0.05-0.12 s), the long ones the Bell bar (τ_s ~ 0.3 s) and, on the pedal,
 /// the tail gyro's rate loop.
 pub const IDENTIFICATION_DOUBLETS: [(f64, f64); 3] = [(100.0, 0.3), (80.0, 0.6), (60.0, 1.0)];
