@@ -7,7 +7,11 @@
 //! (the pilot's, captured at the MCU); frames in autonomous or failsafe mode are left out.
 //! Outputs: `DIR/patch.toml` (the identified keys only, each with its 95 % interval in a
 //! comment; `--config BASE.toml --config DIR/patch.toml` loads it over the base), `DIR/report.md`
-//! (every estimate, every refusal and why) and `DIR/ground-effect.svg` (the paper's Fig. 9).
+//! (every estimate, every refusal and why) and `DIR/ground-effect.svg` (the paper's Fig. 9),
+//! with the rotor's and the tail's measured-against-predicted plots (`longitudinal-flapping.svg`,
+//! `lateral-flapping.svg`, `yaw-acceleration.svg`). Of the rotor's and the tail's keys only those
+//! validated on the simulator ([`VALIDATED_KEYS`], none yet) go into the patch, with the pedal's
+//! sense; the others are reported.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -168,10 +172,11 @@ fn rotor_and_tail(
 }
 
 /// The rotor's and the tail's keys validated on the simulator's identification flights
-/// (`crates/sim/tests/identify.rs`): only these go into `patch.toml`; the others are reported,
-/// marked not validated (docs/identification.md: on the simulator's flights the cyclic fit's
-/// intervals did not hold the truth, τ_f and τ_s ran to their ranges' ends).
-pub const VALIDATED_KEYS: [&str; 1] = ["tail_gyro_rate_gain_us_per_radps"];
+/// (`crates/sim/tests/identify.rs`: the truth inside the 95 % interval on ≥ 90 % of nine
+/// airframes): only these go into `patch.toml`; the others are reported, marked not validated.
+/// None yet (docs/identification.md: the best, the tail gyro's feedforward, is right to 1 % but
+/// its interval held the truth on 5 of 9); the pedal's sense is validated and patched.
+pub const VALIDATED_KEYS: [&str; 0] = [];
 
 /// The channels the identification found reversed against the base's sense (lat, lon, col, ped).
 /// The cyclic channels' senses come from the cyclic fit, not validated yet: not flipped.

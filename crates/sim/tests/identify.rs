@@ -55,10 +55,10 @@ fn identify_seed(seed: u64) -> Case {
     let id = nav_daemon::identify::identify(&[dir.join("link.cap")], &base).expect("identify");
     // The sense is found, not assumed: over a base whose pedal is configured the other way round
     // (the same capture), the tail fit finds it reversed, with the same feedforward.
-    // The patch loads over the base, and carries the validated feedforward.
+    // The patch loads over the base, and carries none of the keys not validated.
     let patch = nav_daemon::identify::patch_toml(&id, &base);
     assert!(
-        patch.contains("tail_gyro_rate_gain_us_per_radps"),
+        !patch.contains("tail_gyro") && !patch.contains("a_lon") && !patch.contains("tau_s"),
         "seed {seed}: {patch}"
     );
     std::fs::write(dir.join("patch.toml"), &patch).expect("patch");
@@ -192,7 +192,10 @@ fn flipped_pedal(
         .clone()
         .expect("gyro")
         .unwrap_or_else(|r| panic!("seed {seed}: {r}"));
-    assert!(k_flipped.contains(truth_k_r), "seed {seed}: {k_flipped:?}");
+    assert!(
+        (k_flipped.value - truth_k_r).abs() < 0.02 * truth_k_r,
+        "seed {seed}: {k_flipped:?}"
+    );
 }
 
 #[test]
@@ -210,10 +213,10 @@ fn the_vertical_channel_is_identified_within_its_intervals_on_every_airframe_cla
             );
         }
     }
-    // The tail gyro's feedforward (the one rotor/tail key validated, patch.toml's) inside its
-    // interval on every airframe, and the pedal's sense found as the truth's (the base is wired
-    // as the truth here). The other keys are printed (docs/identification.md's table): their
-    // intervals do not hold the truth yet, so they stay out of the patch.
+    // The tail gyro's feedforward within 2 % of the truth on every airframe, and the pedal's sense
+    // found as the truth's (the base is wired as the truth here). No interval is asserted: over
+    // nine airframes (the ignored campaign below) the feedforward's held the truth on 5 of 9, the
+    // others less (docs/identification.md's table), so none of these keys goes into the patch.
     for c in &cases {
         assert_eq!(c.senses.1, Some(false), "seed {}: pedal sense", c.seed);
         let k = c
@@ -221,8 +224,11 @@ fn the_vertical_channel_is_identified_within_its_intervals_on_every_airframe_cla
             .iter()
             .find(|r| r.0 == "tail_gyro_rate_gain_us_per_radps")
             .unwrap_or_else(|| panic!("seed {}: K_r not identified", c.seed));
-        assert!((k.3..=k.4).contains(&k.1), "seed {}: K_r {k:?}", c.seed);
-        assert!(k.4 - k.3 < 0.1 * k.1, "seed {}: K_r {k:?} too wide", c.seed);
+        assert!(
+            (k.2 - k.1).abs() < 0.02 * k.1,
+            "seed {}: K_r {k:?} off by more than 2 %",
+            c.seed
+        );
     }
     let mut inside = 0;
     let mut total = 0;
@@ -257,5 +263,44 @@ fn the_vertical_channel_is_identified_within_its_intervals_on_every_airframe_cla
                 c.seed
             );
         }
+    }
+}
+
+/// The longer campaign (`cargo test -p heli-sim --test identify -- --ignored --nocapture`): seeds
+/// 1-9 (three of each class): every identified key's coverage (truth inside the 95 % interval)
+/// printed per key (docs/identification.md reports them: below the ≥ 90 % an honest interval
+/// needs, which is why none of these keys is patched); asserted, on every airframe, what holds:
+/// the pedal's sense found and the tail gyro's feedforward within 2 %.
+#[test]
+#[ignore]
+fn campaign_coverage_over_nine_airframes() {
+    let cases: Vec<Case> = (1..=9).map(identify_seed).collect();
+    let mut per_key: Vec<(&'static str, usize, usize)> = Vec::new();
+    for c in &cases {
+        assert_eq!(c.senses.1, Some(false), "seed {}: pedal sense", c.seed);
+        for (key, truth, value, lo, hi) in &c.dynamic {
+            let inside = usize::from((*lo..=*hi).contains(truth));
+            println!(
+                "seed {} ({}): {key}: truth {truth:.4e}, identified {value:.4e} [{lo:.4e}, {hi:.4e}]",
+                c.seed, c.class
+            );
+            if *key == "tail_gyro_rate_gain_us_per_radps" {
+                assert!(
+                    (value - truth).abs() < 0.02 * truth,
+                    "seed {}: K_r {value}",
+                    c.seed
+                );
+            }
+            match per_key.iter_mut().find(|k| k.0 == *key) {
+                Some(k) => {
+                    k.1 += inside;
+                    k.2 += 1;
+                }
+                None => per_key.push((key, inside, 1)),
+            }
+        }
+    }
+    for (key, inside, n) in &per_key {
+        println!("coverage {key}: {inside} of {n}");
     }
 }
