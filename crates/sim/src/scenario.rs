@@ -154,6 +154,7 @@ impl Scenario {
             ..TruthConfig::default()
         };
         let mut sensors = SensorsConfig::default();
+        sensors.draw_installation(seed);
         sensors.gps.origin = world.site;
         sensors.gps.week = world.start.week as i16;
         sensors.gps.tow_start_s = world.start.tow_s;

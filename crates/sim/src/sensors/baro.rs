@@ -7,6 +7,10 @@
 //! temperature (monotone in D2), then D1 by bisection on the (monotone) compensated
 //! pressure, keeping the closest count. The compensated pressure then equals the target to within one
 //! 0.1 mbar step.
+//!
+//! The read-out of conversion k happens at k/rate (the MCU's schedule), but the pressure it carries
+//! is the one at `delay_s` before (the conversion's mean time): the pure delay the daemon's
+//! `delays.baro_s` stands for.
 
 use heli_sensors::ms5534::{compensate, isa, Calibration};
 
@@ -56,6 +60,9 @@ pub struct BaroConfig {
     pub drift_pa: f64,
     /// Drift correlation time \[s\]. Default 600.
     pub drift_tau_s: f64,
+    /// Read-out → the pressure's time \[s\] (the pure delay). Default 0; the scenarios draw one per
+    /// seed ([`super::SensorsConfig::draw_installation`]).
+    pub delay_s: f64,
     /// Failures.
     pub failures: Vec<BaroFailure>,
 }
@@ -71,6 +78,7 @@ impl Default for BaroConfig {
             noise_pa: 6.0,
             drift_pa: 10.0,
             drift_tau_s: 600.0,
+            delay_s: 0.0,
             failures: Vec::new(),
         }
     }
@@ -122,6 +130,8 @@ pub struct Ms5534Model {
     drift: GaussMarkov,
     k: u64,
     last_words: (u16, u16),
+    /// Read-outs built (from the truth at their pressure's time) and not yet due.
+    pending: Vec<Chunk>,
     /// The last sample's target pressure \[Pa\] (with noise) before quantisation.
     pub last_pressure_pa: Option<f64>,
 }
@@ -138,6 +148,7 @@ impl Ms5534Model {
             drift,
             k: 0,
             last_words: (0, 0),
+            pending: Vec::new(),
             last_pressure_pa: None,
         }
     }
@@ -166,9 +177,11 @@ impl Ms5534Model {
             });
         }
         let period = 1.0 / self.config.rate_hz;
+        let delay_s = self.config.delay_s.max(0.0);
         loop {
+            // The read-out's time; its pressure is the truth's at t_s − delay_s, i.e. now.
             let t_s = self.k as f64 * period;
-            if ns(t_s) > now {
+            if ns(t_s - delay_s) > now {
                 break;
             }
             self.k += 1;
@@ -200,11 +213,12 @@ impl Ms5534Model {
             let mut b = Vec::with_capacity(4);
             b.extend_from_slice(&words.0.to_le_bytes());
             b.extend_from_slice(&words.1.to_le_bytes());
-            out.push(Chunk {
+            self.pending.push(Chunk {
                 t_ns: ns(t_s),
                 source: ChunkSource::BaroSample,
                 bytes: b,
             });
         }
+        super::emit_pending(&mut self.pending, now, out);
     }
 }

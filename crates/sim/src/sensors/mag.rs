@@ -1,6 +1,7 @@
 //! Honeywell HMR2300, binary continuous output at 154 samples/s (7 bytes at 19200 baud, 3.65 ms on
-//! the wire). Field = earth field (NED) rotated into body axes + hard-iron offset + white noise,
-//! quantised at 15000 counts/G (1 count = 6.67 nT) and clamped to ±30000 counts (±2 G). The sample
+//! the wire). Field = the soft iron W times the earth field (NED) rotated into body axes, plus the
+//! hard-iron offset and white noise, raw = W·Rᵀ·B + b + n (so the calibration that undoes it is
+//! soft_iron = W⁻¹, hard_iron = b: calibrated = W⁻¹·(raw − b), docs/config.md), quantised at 15000 counts/G (1 count = 6.67 nT) and clamped to ±30000 counts (±2 G). The sample
 //! clock has its own drift; the first byte leaves `latency_s` after the sample.
 
 use heli_sensors::hmr2300::{Hmr2300Sample, COUNTS_PER_GAUSS, MAX_PLAUSIBLE_COUNTS};
@@ -23,7 +24,11 @@ pub struct MagConfig {
     pub noise_ut: f64,
     /// Hard-iron offset in body axes \[µT\]. Default [0.4, −0.25, 0.6].
     pub hard_iron_ut: [f64; 3],
-    /// Sample → first byte \[s\]. Default 0.
+    /// Soft iron W (the installation's ferrous parts distort the field: a symmetric matrix near
+    /// the identity), row-major. Default the identity; the scenarios draw one per seed
+    /// ([`super::SensorsConfig::draw_installation`]).
+    pub soft_iron: [[f64; 3]; 3],
+    /// Sample → first byte (the pure delay the daemon's `delays.mag_s` stands for) \[s\]. Default 0.
     pub latency_s: f64,
     /// Windows without output.
     pub outages: Vec<Window>,
@@ -37,6 +42,7 @@ impl Default for MagConfig {
             earth_field_ned_ut: [21.0, 0.0, 42.0],
             noise_ut: 0.05,
             hard_iron_ut: [0.4, -0.25, 0.6],
+            soft_iron: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
             latency_s: 0.0,
             outages: Vec::new(),
         }
@@ -89,7 +95,9 @@ impl Hmr2300Model {
             if self.config.outages.iter().any(|w| w.contains(t_s)) {
                 continue;
             }
-            let b = truth.attitude().inverse() * Vector3::from(self.config.earth_field_ned_ut);
+            let w = nalgebra::Matrix3::from_fn(|i, j| self.config.soft_iron[i][j]);
+            let b =
+                w * (truth.attitude().inverse() * Vector3::from(self.config.earth_field_ned_ut));
             let c: [i16; 3] = core::array::from_fn(|i| {
                 ut_to_counts(
                     b[i] + self.config.hard_iron_ut[i] + self.config.noise_ut * self.rng.normal(),

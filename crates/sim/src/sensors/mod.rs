@@ -100,6 +100,53 @@ pub struct SensorsConfig {
     pub pilot: PilotConfig,
 }
 
+/// RNG stream of the sensors' installation draw (delays, soft iron): its own, so that it changes no
+/// other draw.
+const SENSOR_INSTALLATION_STREAM: u64 = 0x6_0000;
+
+/// The ranges the per-seed sensor truths are drawn from (uniform), the daemon's configuration
+/// keeping its shipped values (`config/paper-heli.toml`: `delays.gps_s` 0.1, `baro_s` 0.0175,
+/// `mag_s` 0; the identity soft iron), as a user's file would before identification.
+pub mod installation {
+    /// u-blox solution latency, epoch → first byte, s (TIM-LS: typically 0.1-0.3 s; ours flies
+    /// 4 Hz NAV-SOL, the low end).
+    pub const GPS_DELAY_S: (f64, f64) = (0.06, 0.16);
+    /// MS5534: the read-out stamps the end of a conversion; the pressure's mean time lies 0-35 ms
+    /// before it (the conversion's ~35 ms and how the MCU schedules the read-out).
+    pub const BARO_DELAY_S: (f64, f64) = (0.0, 0.035);
+    /// HMR2300 sample → first byte, s (the paper: "a few tenths of a millisecond"; a filtered
+    /// output or a slower mode adds milliseconds).
+    pub const MAG_DELAY_S: (f64, f64) = (0.0, 0.008);
+    /// Soft iron W = I + E, E symmetric: diagonal uniform ± this (a scale error per axis).
+    pub const SOFT_IRON_SCALE: f64 = 0.05;
+    /// Off-diagonal elements of E, uniform ± this (a cross-coupling).
+    pub const SOFT_IRON_CROSS: f64 = 0.03;
+}
+
+impl SensorsConfig {
+    /// Draws the seed's sensor installation truths into this configuration: the GPS's, the
+    /// barometer's and the magnetometer's pure delays and the magnetometer's soft iron
+    /// ([`installation`]'s ranges), from a stream of their own. The daemon's configuration does
+    /// not know them: `nav-daemon identify` finds them (docs/identification.md).
+    pub fn draw_installation(&mut self, seed: u64) {
+        use installation::*;
+        let mut rng = crate::rng::Rng::stream(seed, SENSOR_INSTALLATION_STREAM);
+        self.gps.latency_s = rng.uniform_in(GPS_DELAY_S.0, GPS_DELAY_S.1);
+        self.baro.delay_s = rng.uniform_in(BARO_DELAY_S.0, BARO_DELAY_S.1);
+        self.mag.latency_s = rng.uniform_in(MAG_DELAY_S.0, MAG_DELAY_S.1);
+        let mut w = [[0.0; 3]; 3];
+        for i in 0..3 {
+            w[i][i] = 1.0 + rng.uniform_in(-SOFT_IRON_SCALE, SOFT_IRON_SCALE);
+            for j in 0..i {
+                let e = rng.uniform_in(-SOFT_IRON_CROSS, SOFT_IRON_CROSS);
+                w[i][j] = e;
+                w[j][i] = e;
+            }
+        }
+        self.mag.soft_iron = w;
+    }
+}
+
 /// Every sensor model, polled together.
 pub struct Sensors {
     /// 3DM-GX1 model.
