@@ -18,7 +18,10 @@
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
+pub mod bias;
+pub mod delay;
 pub mod mag;
+pub mod residual;
 pub mod stats;
 pub mod vertical;
 

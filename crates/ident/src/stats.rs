@@ -57,7 +57,7 @@ pub fn least_squares(x: &DMatrix<f64>, y: &DVector<f64>) -> Option<Fit> {
     let r = y - x * &theta;
     let rss = r.norm_squared();
     let sigma2 = rss / (n - p) as f64;
-    let rho = lag_one(&r);
+    let rho = lag_one(r.as_slice());
     let inflate = (1.0 + rho.clamp(0.0, 0.99)) / (1.0 - rho.clamp(0.0, 0.99));
     Some(Fit {
         covariance: inv * (sigma2 * inflate),
@@ -69,13 +69,13 @@ pub fn least_squares(x: &DMatrix<f64>, y: &DVector<f64>) -> Option<Fit> {
     })
 }
 
-/// Lag-one autocorrelation.
-fn lag_one(r: &DVector<f64>) -> f64 {
+/// Lag-one autocorrelation of a sequence (0 for fewer than three values or no variance).
+pub fn lag_one(r: &[f64]) -> f64 {
     let n = r.len();
     if n < 3 {
         return 0.0;
     }
-    let mean = r.mean();
+    let mean = r.iter().sum::<f64>() / n as f64;
     let var: f64 = r.iter().map(|v| (v - mean).powi(2)).sum();
     if var <= 0.0 {
         return 0.0;
