@@ -130,7 +130,7 @@ impl<const M: usize> Reference<M> {
         let mut seg = 0;
         for (t, v) in samples {
             if let Some(&last) = r.t_s.last() {
-                if !(t > last) {
+                if t.partial_cmp(&last) != Some(core::cmp::Ordering::Greater) {
                     continue;
                 }
                 if t - last > MAX_GAP_S {
@@ -413,7 +413,7 @@ pub fn fit<const M: usize>(
             grid[best], spec.quantity
         )));
     }
-    if !(half <= spec.max_half_s) {
+    if half.is_nan() || half > spec.max_half_s {
         // The rate that would give the half-width needed: half ∝ 1/rate.
         let needed = rate_rms * half / spec.max_half_s;
         return Err(refusal(format!(
