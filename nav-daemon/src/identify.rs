@@ -23,6 +23,8 @@ use crate::navloop::NavLoop;
 use crate::replay::{link_bytes, ReplayError};
 use crate::settings::{self, Settings};
 
+pub mod sensors;
+
 /// What `identify` found.
 #[derive(Debug, Clone)]
 pub struct Identification {
@@ -30,6 +32,8 @@ pub struct Identification {
     pub vertical: Result<VerticalFit, Refusal>,
     /// The magnetometer's residual hard iron (over the base's calibration), or why not.
     pub hard_iron: Result<HardIronFit, Refusal>,
+    /// The sensors' delays, the soft iron, the IMU's biases and the model's residual.
+    pub sensors: sensors::SensorIdentification,
     /// Frames read, and those flown in manual mode off the skids.
     pub frames: u64,
     /// See [`Self::frames`].
@@ -110,6 +114,7 @@ pub fn identify(captures: &[PathBuf], settings: &Settings) -> Result<Identificat
         .filter(|s| !s.on_ground && s.servo_us[2].is_finite())
         .count() as u64;
     Ok(Identification {
+        sensors: sensors::identify(captures, settings, &all)?,
         vertical: vertical::fit(&all, &ch),
         hard_iron: mag::fit_hard_iron(&all),
         frames,
@@ -129,7 +134,7 @@ pub fn patch_toml(id: &Identification, base: &Settings) -> String {
          [airframe]\n",
     );
     let mut magnetometer = String::new();
-    if let Ok(h) = &id.hard_iron {
+    if let (Ok(h), false) = (&id.hard_iron, sensors::writes_magnetometer(&id.sensors)) {
         // The fit is over samples the base calibrated, S·(raw − b): its offset r adds S⁻¹ r to b.
         let cal = &base.measure.mag_calibration;
         let r = nalgebra::Vector3::from(h.residual_ut.map(|e| e.value)) * 1e-6;
@@ -184,6 +189,7 @@ pub fn patch_toml(id: &Identification, base: &Settings) -> String {
         }
     }
     s.push_str(&magnetometer);
+    s.push_str(&sensors::patch_toml(&id.sensors));
     s
 }
 
@@ -435,7 +441,10 @@ pub fn run(captures: &[PathBuf], config: &[PathBuf], out: &Path) -> Result<Ident
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut files = vec![
         ("patch.toml", patch_toml(&id, &base)),
-        ("report.md", report_md(&id, captures) + &hard_iron_md(&id)),
+        (
+            "report.md",
+            report_md(&id, captures) + &hard_iron_md(&id) + &sensors::report_md(&id.sensors),
+        ),
     ];
     files.extend(plots(&id, &base));
     for (name, text) in files {

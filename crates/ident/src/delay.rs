@@ -21,9 +21,11 @@
 //! inflates it, `stats`). That formula also says what the flight needs: the interval's half-width
 //! is 1.96 σ / (|J|_rms √n_eff), so a delay is refused (a [`Refusal`] saying the rate needed) when
 //! the reference's high-passed rate is too small for the half-width the key needs ([`DelaySpec`]),
-//! or when the best delay lies at the end of the searched range.
+//! or when the best delay lies at the end of the searched range. The range reaches below 0: the
+//! delay is relative to the IMU's, which has one of its own (the paper found its IMU later than
+//! its magnetometer), and a truth near 0 must not sit on the range's end.
 
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::{DMatrix, UnitQuaternion, Vector3};
 
 use crate::{Estimate, Refusal};
 
@@ -46,42 +48,50 @@ pub struct DelaySpec {
     pub rate_unit: &'static str,
     /// What moves excite it.
     pub moves: &'static str,
+    /// Fit a linear map A with the delay, L(y) ≈ A·L(r(· − d)): for the magnetometer, whose
+    /// soft iron and calibration errors mix the axes (a cross-coupling against a rotation's
+    /// quadrature components biases a unit-gain fit by milliseconds).
+    pub fit_gain: bool,
 }
 
 /// The GPS velocity against the IMU-integrated velocity.
 pub const GPS: DelaySpec = DelaySpec {
     key: "delays.gps_s",
-    range_s: (0.0, 0.4),
+    range_s: (-0.05, 0.4),
     step_s: 0.005,
     window_s: 2.0,
     max_half_s: 0.02,
     quantity: "velocity",
     rate_unit: "m/s²",
     moves: "stops and starts, stick doublets: the velocity changing by 1 m/s or more within a second, on any axis",
+    fit_gain: false,
 };
 
 /// The barometer's height against the IMU's vertical acceleration integrated twice.
 pub const BARO: DelaySpec = DelaySpec {
     key: "delays.baro_s",
-    range_s: (0.0, 0.25),
+    range_s: (-0.05, 0.25),
     step_s: 0.005,
     window_s: 2.0,
     max_half_s: 0.02,
     quantity: "height",
     rate_unit: "m/s",
     moves: "fast climbs and descents: collective doublets moving the height by a metre or more within a second or two",
+    fit_gain: false,
 };
 
-/// The magnetometer's heading against the gyros' integrated yaw rate.
+/// The magnetometer's field in body axes against the earth's field turned by the gyros
+/// ([`body_field`]).
 pub const MAG: DelaySpec = DelaySpec {
     key: "delays.mag_s",
-    range_s: (0.0, 0.06),
+    range_s: (-0.03, 0.06),
     step_s: 0.001,
     window_s: 1.0,
     max_half_s: 0.004,
-    quantity: "heading",
-    rate_unit: "rad/s",
-    moves: "yaw moves: pedal doublets or pirouettes at 30 °/s or more",
+    quantity: "body-frame field",
+    rate_unit: "µT/s",
+    moves: "quick rotations: pedal doublets, roll and pitch doublets, starts and stops of a pirouette, at 30 °/s or more",
+    fit_gain: true,
 };
 
 /// A delay's fit.
@@ -230,6 +240,76 @@ pub fn integrated_heading(imu: &[ImuFrame]) -> Reference<1> {
     Reference::new(out)
 }
 
+/// Length of the stretches over which [`body_field`] integrates the gyros alone, s.
+pub const ANCHOR_S: f64 = 4.0;
+
+/// The field the magnetometer would see if it had no delay, µT: over each [`ANCHOR_S`] stretch
+/// (a segment of its own), the body's rotation since the stretch's start, ΔR(t), from the **gyros
+/// alone**, applied to the stretch's mean field in its starting body axes, m̄ = mean ΔR(t_k)·m_k:
+/// r(t) = ΔR(t)ᵀ·m̄. No estimated attitude enters (a filter's attitude follows the magnetometer
+/// being timed, so its fast part would carry the magnetometer's delay); over 4 s a gyro bias turns
+/// ΔR by milliradians, a slow error the high-pass removes. Every rotation moves it, not only the
+/// yaw.
+pub fn body_field(imu: &[ImuFrame], mag: &[(f64, [f64; 3])]) -> Reference<3> {
+    let mut t_s = Vec::new();
+    let mut rot: Vec<UnitQuaternion<f64>> = Vec::new();
+    let mut segment = Vec::new();
+    let mut seg = 0usize;
+    let mut q = UnitQuaternion::identity();
+    let mut start: Option<f64> = None;
+    let mut last: Option<(f64, Vector3<f64>)> = None;
+    for f in imu {
+        if !f.omega_b_radps.iter().all(|x| x.is_finite()) {
+            continue;
+        }
+        let restart = match (start, last) {
+            (Some(t0), Some((tl, _))) => {
+                f.t_s - t0 >= ANCHOR_S || f.t_s - tl > MAX_GAP_S || f.t_s <= tl
+            }
+            _ => true,
+        };
+        if restart {
+            if start.is_some() {
+                seg += 1;
+            }
+            start = Some(f.t_s);
+            q = UnitQuaternion::identity();
+        } else if let Some((tl, w0)) = last {
+            // The body turns by the mean rate over the step.
+            q *= UnitQuaternion::from_scaled_axis(0.5 * (w0 + f.omega_b_radps) * (f.t_s - tl));
+        }
+        last = Some((f.t_s, f.omega_b_radps));
+        t_s.push(f.t_s);
+        rot.push(q);
+        segment.push(seg);
+    }
+    // Each stretch's mean field in its starting body axes.
+    let mut mean = vec![(Vector3::zeros(), 0usize); seg + 1];
+    for &(t, m) in mag {
+        let k = t_s.partition_point(|&x| x < t);
+        if k == 0 || k >= t_s.len() || segment[k] != segment[k - 1] {
+            continue;
+        }
+        let a = ((t - t_s[k - 1]) / (t_s[k] - t_s[k - 1])).clamp(0.0, 1.0);
+        let v = rot[k - 1].slerp(&rot[k], a) * Vector3::from(m);
+        if v.iter().all(|x| x.is_finite()) {
+            mean[segment[k]].0 += v;
+            mean[segment[k]].1 += 1;
+        }
+    }
+    let mut r = Reference::default();
+    for k in 0..t_s.len() {
+        let (sum, n) = mean[segment[k]];
+        if n == 0 {
+            continue;
+        }
+        r.t_s.push(t_s[k]);
+        r.v.push((rot[k].inverse() * (sum / n as f64)).into());
+        r.segment.push(segment[k]);
+    }
+    r
+}
+
 /// The magnetometer's heading, rad, unwrapped: the field tilt-compensated with the estimate's roll
 /// and pitch, ψ = atan2(−ℓ_y, ℓ_x) (the declination is a constant, which the high-pass removes).
 pub fn mag_heading(samples: &[(f64, Vector3<f64>, (f64, f64))]) -> Vec<(f64, [f64; 1])> {
@@ -312,12 +392,12 @@ pub fn fit<const M: usize>(
         )));
     }
     let win = windows(&t, &seg, spec.window_s);
-    // Only samples whose window reaches (nearly) ±window_s: on a one-sided window the mean does
+    // Only samples whose window reaches ±¾ window_s at least (a 4 Hz GPS's reaches ±1.75 s of ±2): on a one-sided window the mean does
     // not remove a linear drift, and the integrated references drift.
     let full: Vec<usize> = (0..t.len())
         .filter(|&k| {
             let (lo, hi) = win[k];
-            t[lo] <= t[k] - 0.9 * spec.window_s && t[hi - 1] >= t[k] + 0.9 * spec.window_s
+            t[lo] <= t[k] - 0.75 * spec.window_s && t[hi - 1] >= t[k] + 0.75 * spec.window_s
         })
         .collect();
     if full.len() < 50 {
@@ -332,8 +412,28 @@ pub fn fit<const M: usize>(
     let residuals = |d: f64| -> Vec<[f64; M]> {
         let r: Vec<[f64; M]> = t.iter().map(|&tk| reference.at(tk - d)).collect();
         let lr = high_pass(&r, &win);
+        let gain = if spec.fit_gain {
+            // A = (Σ L(y) L(r)ᵀ)(Σ L(r) L(r)ᵀ)⁻¹ at this d (the profile over the gain).
+            let (mut yr, mut rr) = (DMatrix::<f64>::zeros(M, M), DMatrix::<f64>::zeros(M, M));
+            for &k in &full {
+                for i in 0..M {
+                    for j in 0..M {
+                        yr[(i, j)] += ly[k][i] * lr[k][j];
+                        rr[(i, j)] += lr[k][i] * lr[k][j];
+                    }
+                }
+            }
+            rr.try_inverse().map(|inv| yr * inv)
+        } else {
+            None
+        };
         full.iter()
-            .map(|&k| core::array::from_fn(|m| ly[k][m] - lr[k][m]))
+            .map(|&k| match &gain {
+                Some(a) => core::array::from_fn(|i| {
+                    ly[k][i] - (0..M).map(|j| a[(i, j)] * lr[k][j]).sum::<f64>()
+                }),
+                None => core::array::from_fn(|m| ly[k][m] - lr[k][m]),
+            })
             .collect()
     };
     let rss = |e: &[[f64; M]]| e.iter().flatten().map(|v| v * v).sum::<f64>();
@@ -366,7 +466,7 @@ pub fn fit<const M: usize>(
         (residuals(d), j)
     };
     let (mut e, mut j) = jac(d);
-    for _ in 0..3 {
+    for _ in 0..8 {
         let jj: f64 = j.iter().flatten().map(|v| v * v).sum();
         let je: f64 = j
             .iter()
@@ -407,12 +507,6 @@ pub fn fit<const M: usize>(
         rate_rms,
         rho,
     };
-    if best == 0 || best + 1 == grid.len() {
-        return Err(refusal(format!(
-            "the best delay lies at the end of the searched range {d0:.3}-{d1:.3} s ({:.4} s): the flight does not show the sensor's lag against the IMU (the {} and the IMU disagree more than a delay explains)",
-            grid[best], spec.quantity
-        )));
-    }
     if half.is_nan() || half > spec.max_half_s {
         // The rate that would give the half-width needed: half ∝ 1/rate.
         let needed = rate_rms * half / spec.max_half_s;
@@ -429,6 +523,18 @@ pub fn fit<const M: usize>(
             needed,
             spec.rate_unit,
             spec.moves
+        )));
+    }
+    if best == 0 || best + 1 == grid.len() {
+        return Err(refusal(format!(
+            "the best delay lies at the end of the searched range {d0:.3}-{d1:.3} s ({:.4} s): the flight does not show the sensor's lag against the IMU (the {} and the IMU disagree more than a delay explains)",
+            grid[best], spec.quantity
+        )));
+    }
+    if fit.delay_s.hi < 0.0 {
+        return Err(refusal(format!(
+            "the {} leads the IMU by {:.4} s ({:.4} to {:.4}): the IMU's own delay is the larger; the configuration's delays are ≥ 0, so raise delays.imu_s by it and the other delays with it",
+            spec.quantity, -d, -fit.delay_s.hi, -fit.delay_s.lo
         )));
     }
     Ok(fit)
@@ -499,24 +605,25 @@ mod tests {
         (measured, reference)
     }
 
-    /// Over 20 seeds, delays across the range: every truth inside its interval but at most two,
-    /// and the intervals informative.
+    /// Over 40 seeds, delays across the range (0.05-0.245 s): the truth inside its 95 % interval
+    /// in 90 % of them or more (measured: 37 of 40; 185 of 200 over 200 seeds), and the intervals
+    /// informative.
     #[test]
     fn delays_are_recovered_with_honest_intervals() {
         let mut inside = 0;
-        for seed in 0..20u64 {
-            let d = 0.05 + 0.01 * seed as f64;
+        for seed in 0..40u64 {
+            let d = 0.05 + 0.005 * seed as f64;
             let (m, r) = case(d, 3.0, 0.05, 4.0, seed);
             let f = fit(&m, &r, &GPS).expect("excited");
             inside += usize::from(f.delay_s.contains(d));
             assert!(f.delay_s.hi - f.delay_s.lo < 0.04, "{f:?}");
             assert!((f.delay_s.value - d).abs() < 0.02, "seed {seed}: {f:?}");
         }
-        assert!(inside >= 18, "{inside} of 20");
+        assert!(inside >= 36, "{inside} of 40");
     }
 
     #[test]
-    fn a_heading_delay_of_milliseconds_is_resolved() {
+    fn a_magnetometer_delay_of_milliseconds_is_resolved() {
         let mut inside = 0;
         for seed in 0..10u64 {
             let d = 0.001 + 0.0006 * seed as f64;
@@ -534,9 +641,16 @@ mod tests {
         let e = fit(&m, &r, &GPS).expect_err("not excited");
         assert_eq!(e.keys, vec!["delays.gps_s"]);
         assert!(
-            e.why.contains("too slow") || e.why.contains("end of the searched range"),
+            e.why.contains("too slow") && e.why.contains("needs about"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_sensor_ahead_of_the_imu_is_refused() {
+        let (m, r) = case(-0.03, 1.5, 0.02, 20.0, 5);
+        let e = fit(&m, &r, &BARO).expect_err("negative");
+        assert!(e.why.contains("leads the IMU"), "{e}");
     }
 
     #[test]
@@ -568,5 +682,21 @@ mod tests {
         assert!((psi.at(2.0)[0] - 1.0).abs() < 1e-9);
         let h = integrated_height(&imu, g);
         assert!(h.at(2.0)[0].abs() < 1e-9);
+        // The gyros turn the field the magnetometer measured as the body turns.
+        let b = Vector3::new(20.0, 2.0, 40.0);
+        let mag: Vec<(f64, [f64; 3])> = imu
+            .iter()
+            .map(|f| {
+                let t = f.t_s + 0.001;
+                let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.5 * t);
+                (t, (q.inverse() * b).into())
+            })
+            .collect();
+        let field = body_field(&imu, &mag);
+        for t in [0.5, 1.9] {
+            let truth = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.5 * t).inverse() * b;
+            let got = Vector3::from(field.at(t));
+            assert!((got - truth).norm() < 1e-3, "{t}: {got} against {truth}");
+        }
     }
 }

@@ -106,7 +106,7 @@ pub fn fit_hard_iron(samples: &[Sample]) -> Result<HardIronFit, Refusal> {
 /// soft_iron = P·S₀, hard_iron = b₀ + (P S₀)⁻¹ q over the base's S₀, b₀.
 ///
 /// Excitation: the horizontal ellipse (P_xx, P_yy, P_xy, q_x, q_y) needs the heading to sweep the
-/// circle ([`MIN_HEADING_COVERAGE_DEG`]: a slow pirouette); the cross terms come from r₂ as the
+/// circle ([`MIN_HEADING_SECTORS`] of twelve 30° sectors: a slow pirouette); the cross terms come from r₂ as the
 /// horizontal field turns in the body. Only the z scale P_zz against the z offset q_z needs more:
 /// if the body-z field never changes (level flight), P_zz m_z − q_z = B_z is one equation in two
 /// unknowns. Tilts at several headings move m_z by B_h sin(tilt); when they leave P_zz's interval
@@ -116,8 +116,12 @@ pub fn fit_hard_iron(samples: &[Sample]) -> Result<HardIronFit, Refusal> {
 /// Intervals: the Gauss-Newton covariance inflated for correlated residuals, plus the model
 /// field's own error (the site's local anomaly: [`FIELD_INTENSITY_SD`] in intensity, the
 /// model's inclination σ), propagated by refitting with the reference moved by each 1σ.
+///
+/// `samples`: each magnetometer sample (T, calibrated by `base`) with the roll and pitch at its
+/// time, from an estimate that did not use the magnetometer (a filter that fuses it tilts itself
+/// to explain the uncalibrated field, and the cross terms vanish into its tilt).
 pub fn fit_soft_iron(
-    samples: &[Sample],
+    samples: &[(Vector3<f64>, (f64, f64))],
     field: &ReferenceField,
     base: &BaseCalibration,
 ) -> Result<SoftIronFit, Refusal> {
@@ -129,7 +133,7 @@ pub fn fit_soft_iron(
     let tilt = |r: f64, p: f64| *nalgebra::Rotation3::from_euler_angles(r, p, 0.0).matrix();
     let raw: Vec<(Vector3<f64>, f64, f64)> = samples
         .iter()
-        .filter_map(|s| Some((s.mag_b_t? * 1e6, s.roll_pitch_rad.0, s.roll_pitch_rad.1)))
+        .map(|&(m, (r, p))| (m * 1e6, r, p))
         .filter(|(m, r, p)| m.iter().all(|x| x.is_finite()) && r.is_finite() && p.is_finite())
         .collect();
     let obs: Vec<(Vector3<f64>, Matrix3<f64>)> =
@@ -146,17 +150,18 @@ pub fn fit_soft_iron(
             field.horizontal_ut
         )));
     }
-    // Heading coverage, in 10° bins of the tilt-compensated base-calibrated field.
-    let mut bins = [0usize; 36];
+    // Heading coverage, in 30° sectors of the tilt-compensated base-calibrated field.
+    let mut bins = [0usize; 12];
     for (m, t) in &obs {
         let l = t * m;
         let a = l.y.atan2(l.x).to_degrees().rem_euclid(360.0);
-        bins[((a / 10.0) as usize).min(35)] += 1;
+        bins[((a / 30.0) as usize).min(11)] += 1;
     }
-    let coverage = bins.iter().filter(|&&c| c >= 3).count() as f64 * 10.0;
-    if coverage < MIN_HEADING_COVERAGE_DEG {
+    let sectors = bins.iter().filter(|&&c| c >= MIN_SECTOR_SAMPLES).count();
+    let coverage = sectors as f64 * 30.0;
+    if sectors < MIN_HEADING_SECTORS {
         return Err(refusal(format!(
-            "the flight's headings cover {coverage:.0}° of the circle (10° bins with 3 samples or more); the soft iron needs {MIN_HEADING_COVERAGE_DEG:.0}° (a slow 360° pirouette, at any height)"
+            "the flight's headings fall in {sectors} of the twelve 30° sectors ({MIN_SECTOR_SAMPLES} samples or more each); the soft iron needs {MIN_HEADING_SECTORS} (a slow 360° pirouette, at any height, or hovers at eight headings)"
         )));
     }
     let n = obs.len() as f64;
@@ -168,7 +173,7 @@ pub fn fit_soft_iron(
         / n)
         .sqrt();
     let free_all = [true; 9];
-    let first = gauss_newton(&obs, field.horizontal_ut, field.down_ut, &free_all)
+    let first = gauss_newton(&obs, field.horizontal_ut, field.down_ut, &free_all, 1.0)
         .ok_or_else(|| refusal("the samples do not determine the ellipsoid".into()))?;
     let z_half = 1.96 * first.1.sd(2);
     let (free, z_scale_held) = if z_half > MAX_Z_SCALE_HALF {
@@ -188,7 +193,7 @@ pub fn fit_soft_iron(
         (free_all, None)
     };
     let (theta, fit) = if z_scale_held.is_some() {
-        gauss_newton(&obs, field.horizontal_ut, field.down_ut, &free)
+        gauss_newton(&obs, field.horizontal_ut, field.down_ut, &free, 1.0)
             .ok_or_else(|| refusal("the samples do not determine the ellipse".into()))?
     } else {
         first
@@ -209,27 +214,63 @@ pub fn fit_soft_iron(
         (f_total, incl + field.inclination_sd_rad),
     ];
     for (f, i) in moved {
-        if let Some((t2, _)) = gauss_newton(&obs, f * i.cos(), f * i.sin(), &free) {
+        if let Some((t2, _)) = gauss_newton(&obs, f * i.cos(), f * i.sin(), &free, 1.0) {
             let d = t2 - theta;
             cov += d * d.transpose();
         }
     }
+    // The tilt error the data show: what the fit leaves of the vertical component, r₂, is the
+    // sensor's noise plus B_h times the tilt error (the horizontal field tipped into the vertical);
+    // taking all of it as tilt error bounds that error from the flight itself.
+    let (p_fit, q_fit) = unpack(&theta);
+    let r2_rms = (obs
+        .iter()
+        .map(|(m, t)| ((t * (p_fit * m - q_fit)).z - field.down_ut).powi(2))
+        .sum::<f64>()
+        / obs.len() as f64)
+        .sqrt();
+    let tilt_sd_rad = (r2_rms / field.horizontal_ut).max(ATTITUDE_SD_RAD);
     // The estimate's tilt error where it follows the heading (the part a constant tilt error
     // does not have: that one is a rotation, which a symmetric P cannot take up): refit with the
     // roll and pitch moved by ATTITUDE_SD_RAD in the heading's two first harmonics.
-    for pattern in [0.0, core::f64::consts::FRAC_PI_2] {
+    // And a constant tilt error (the accelerometers' x and y biases, their misalignment with
+    // the magnetometer): the z field then leaks into the horizontal offsets, B_z·δ.
+    let patterns: [fn(f64) -> (f64, f64); 4] = [
+        |a| (a.cos(), a.sin()),
+        |a| (-a.sin(), a.cos()),
+        |_| (1.0, 0.0),
+        |_| (0.0, 1.0),
+    ];
+    for pattern in &patterns {
         let moved: Vec<(Vector3<f64>, Matrix3<f64>)> = raw
             .iter()
             .zip(&obs)
             .map(|(&(m, r, p), (_, t))| {
                 let l = t * m;
-                let a = l.y.atan2(l.x) + pattern;
-                let d = ATTITUDE_SD_RAD;
-                (m, tilt(r + d * a.cos(), p + d * a.sin()))
+                let (dr, dp) = pattern(l.y.atan2(l.x));
+                let d = tilt_sd_rad;
+                (m, tilt(r + d * dr, p + d * dp))
             })
             .collect();
-        if let Some((t2, _)) = gauss_newton(&moved, field.horizontal_ut, field.down_ut, &free) {
+        if let Some((t2, _)) = gauss_newton(&moved, field.horizontal_ut, field.down_ut, &free, 1.0)
+        {
             let d = t2 - theta;
+            cov += d * d.transpose();
+        }
+    }
+    // A held z scale is the base's, not the truth's: its own error (a few percent, the prior
+    // spread of a soft iron's scale) leaks into the cross terms and the offsets through the tilts
+    // that differ between headings; refit with it moved by that 1σ.
+    if z_scale_held.is_some() {
+        if let Some((t2, _)) = gauss_newton(
+            &obs,
+            field.horizontal_ut,
+            field.down_ut,
+            &free,
+            1.0 + Z_SCALE_PRIOR_SD,
+        ) {
+            let mut d = t2 - theta;
+            d[2] = 0.0;
             cov += d * d.transpose();
         }
     }
@@ -265,17 +306,25 @@ pub fn fit_soft_iron(
         residual_sd_ut: fit.sigma,
         heading_coverage_deg: coverage,
         vertical_spread_ut,
+        tilt_sd_rad,
     })
 }
 
-/// Samples' heading coverage the soft iron needs, degrees of the circle (10° bins).
-pub const MIN_HEADING_COVERAGE_DEG: f64 = 270.0;
+/// Of the twelve 30° sectors of heading, how many the samples must fall in: the horizontal
+/// ellipse has five parameters (two scales, a cross term, two offsets), which headings spread
+/// over two thirds of the circle determine; a pirouette covers all twelve.
+pub const MIN_HEADING_SECTORS: usize = 8;
+/// Samples a sector needs to count.
+pub const MIN_SECTOR_SAMPLES: usize = 30;
 /// Largest 95 % half-width of the z scale P_zz before it is held at the base's.
 pub const MAX_Z_SCALE_HALF: f64 = 0.01;
-/// 1σ of the estimate's roll and pitch error that follows the heading, rad (0.2°): the
-/// kinematic filter's tilt, which the accelerometers and the GPS hold, errs with the wind and the
-/// magnetometer's own heading errors, both of which turn with the helicopter.
-pub const ATTITUDE_SD_RAD: f64 = 0.0035;
+/// The least 1σ of the estimate's roll and pitch error the fit allows for, rad (0.3°), both
+/// constant (an accelerometer bias of 0.05 m/s² tilts the level by b/g = 0.005 rad) and following
+/// the heading (the wind turns with the helicopter).
+pub const ATTITUDE_SD_RAD: f64 = 0.005;
+/// 1σ of a soft iron's scale against the base's, the prior a held z scale carries (3 %: the
+/// simulator draws ±5 % uniform, 2.9 % 1σ).
+pub const Z_SCALE_PRIOR_SD: f64 = 0.03;
 /// Horizontal field below which the heading does not sweep the field, µT.
 pub const MIN_HORIZONTAL_UT: f64 = 5.0;
 /// 1σ of the model field's intensity at a site against the truth, as a fraction: local
@@ -322,10 +371,13 @@ pub struct SoftIronFit {
     pub samples: usize,
     /// Residual 1σ, µT.
     pub residual_sd_ut: f64,
-    /// The headings' coverage, degrees.
+    /// The headings' coverage, degrees (30° per sector with samples).
     pub heading_coverage_deg: f64,
     /// The body-z field's 1σ spread, µT (what separates the z scale from the z offset).
     pub vertical_spread_ut: f64,
+    /// The tilt error allowed for, rad (1σ): the vertical residual over B_h, at least
+    /// [`ATTITUDE_SD_RAD`].
+    pub tilt_sd_rad: f64,
 }
 
 /// θ = (P00, P11, P22, P01, P02, P12, q0, q1, q2) → (P, q).
@@ -343,10 +395,11 @@ fn gauss_newton(
     b_h: f64,
     b_z: f64,
     free: &[bool; 9],
+    z_scale: f64,
 ) -> Option<(nalgebra::SVector<f64, 9>, crate::stats::Fit)> {
     let idx: Vec<usize> = (0..9).filter(|&k| free[k]).collect();
     let mut theta = nalgebra::SVector::<f64, 9>::from_column_slice(&[
-        1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        1.0, 1.0, z_scale, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
     ]);
     let n = obs.len();
     let mut last = None;
@@ -540,6 +593,12 @@ mod tests {
         (samples, w, b, field)
     }
 
+    fn obs(s: &[Sample]) -> Vec<(Vector3<f64>, (f64, f64))> {
+        s.iter()
+            .filter_map(|x| Some((x.mag_b_t?, x.roll_pitch_rad)))
+            .collect()
+    }
+
     /// The base calibration of [`pirouettes`]' samples (which know b).
     fn base(b: Vector3<f64>) -> BaseCalibration {
         BaseCalibration {
@@ -556,7 +615,7 @@ mod tests {
         let (mut inside, mut total) = (0, 0);
         for seed in 0..10 {
             let (s, w, b, field) = pirouettes(seed, 0.26);
-            let f = fit_soft_iron(&s, &field, &base(b)).expect("excited");
+            let f = fit_soft_iron(&obs(&s), &field, &base(b)).expect("excited");
             assert!(f.z_scale_held.is_none(), "{:?}", f.z_scale_held);
             let truth = w.try_inverse().expect("near I");
             for i in 0..3 {
@@ -590,7 +649,7 @@ mod tests {
         let mut inside = 0;
         for seed in 0..5 {
             let (s, w, b, field) = pirouettes(seed, 0.0);
-            let f = fit_soft_iron(&s, &field, &base(b)).expect("the ellipse is excited");
+            let f = fit_soft_iron(&obs(&s), &field, &base(b)).expect("the ellipse is excited");
             let held = f.z_scale_held.as_ref().expect("no tilt: z scale held");
             assert!(held.why.contains("tilts"), "{held}");
             assert_eq!(f.soft_iron[2][2].value, 1.0);
@@ -606,7 +665,7 @@ mod tests {
     fn a_flight_without_a_pirouette_is_refused() {
         let (mut s, _, b, field) = pirouettes(1, 0.2);
         s.truncate(2000); // a quarter turn
-        let r = fit_soft_iron(&s, &field, &base(b)).expect_err("not a circle");
+        let r = fit_soft_iron(&obs(&s), &field, &base(b)).expect_err("not a circle");
         assert!(r.why.contains("pirouette"), "{r}");
     }
 }
