@@ -134,15 +134,14 @@ impl SensorsConfig {
         self.gps.latency_s = rng.uniform_in(GPS_DELAY_S.0, GPS_DELAY_S.1);
         self.baro.delay_s = rng.uniform_in(BARO_DELAY_S.0, BARO_DELAY_S.1);
         self.mag.latency_s = rng.uniform_in(MAG_DELAY_S.0, MAG_DELAY_S.1);
-        let mut w = [[0.0; 3]; 3];
-        for i in 0..3 {
-            w[i][i] = 1.0 + rng.uniform_in(-SOFT_IRON_SCALE, SOFT_IRON_SCALE);
-            for j in 0..i {
-                let e = rng.uniform_in(-SOFT_IRON_CROSS, SOFT_IRON_CROSS);
-                w[i][j] = e;
-                w[j][i] = e;
-            }
-        }
+        let mut scale = || 1.0 + rng.uniform_in(-SOFT_IRON_SCALE, SOFT_IRON_SCALE);
+        let w00 = scale();
+        let w11 = scale();
+        let e10 = rng.uniform_in(-SOFT_IRON_CROSS, SOFT_IRON_CROSS);
+        let w22 = 1.0 + rng.uniform_in(-SOFT_IRON_SCALE, SOFT_IRON_SCALE);
+        let e20 = rng.uniform_in(-SOFT_IRON_CROSS, SOFT_IRON_CROSS);
+        let e21 = rng.uniform_in(-SOFT_IRON_CROSS, SOFT_IRON_CROSS);
+        let w = [[w00, e10, e20], [e10, w11, e21], [e20, e21, w22]];
         self.mag.soft_iron = w;
     }
 }
