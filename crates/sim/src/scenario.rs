@@ -169,7 +169,7 @@ impl Scenario {
         let mag_calibration = heli_config::MagCalibration {
             hard_iron_t: (nalgebra::Vector3::from(hard_iron) + nalgebra::Vector3::from(residual))
                 * 1e-6,
-            soft_iron: nalgebra::Matrix3::identity(),
+            soft_iron: sensors.calibrated_soft_iron(seed),
         };
         let hover = [0.0, 0.0, -3.0];
         let pilot_flies = |sensors: SensorsConfig, path: Path| Setup {

@@ -11,7 +11,8 @@
 //! * The magnetometer's soft and hard iron: the identification flight holds its heading, so each
 //!   seed also flies eight short flights facing 0, 45, … 315° (the same installation, world and
 //!   airframe: only the heading on the skids changes), identified together as one user would from
-//!   eight recordings. Every element of W⁻¹ and of the hard iron must lie in its interval, but the
+//!   eight recordings, over a base whose soft iron is the identity (a user who never calibrated
+//!   it; the flights' own `daemon.toml` has the simulated user's calibration). Every element of W⁻¹ and of the hard iron must lie in its interval, but the
 //!   z scale and z offset when the fit holds the z scale (the flights too level to separate them).
 
 use std::path::{Path, PathBuf};
@@ -94,8 +95,11 @@ fn the_sensors_delays_and_the_soft_iron_are_found_within_their_intervals() {
                 d
             })
             .collect();
-        let base =
+        // The flown configuration has the soft iron of the simulated user's calibration flight
+        // (W⁻¹ within 0.3 %); this user never calibrated it: the base's soft iron is the identity.
+        let mut base =
             nav_daemon::settings::load_layers(&[dirs[0].join("daemon.toml")], None).expect("base");
+        base.measure.mag_calibration.soft_iron = nalgebra::Matrix3::identity();
         let caps: Vec<PathBuf> = dirs.iter().map(|d| d.join("link.cap")).collect();
         let id = nav_daemon::identify::identify(&caps, &base).expect("identify");
         for d in &dirs {

@@ -121,6 +121,10 @@ pub mod installation {
     pub const SOFT_IRON_SCALE: f64 = 0.05;
     /// Off-diagonal elements of E, uniform ± this (a cross-coupling).
     pub const SOFT_IRON_CROSS: f64 = 0.03;
+    /// 1σ per element of what the simulated user's calibration flight leaves of W⁻¹: the same
+    /// quality as its hard iron's (0.05 µT of a ~50 µT field, 0.1 %). With 0.3 % the family's
+    /// heading RMS went to 2.05-2.34° on seed 3 (−40°, inclination −67°), against its 2°.
+    pub const SOFT_IRON_CALIBRATION_RESIDUAL: f64 = 0.001;
 }
 
 impl SensorsConfig {
@@ -143,6 +147,28 @@ impl SensorsConfig {
         let e21 = rng.uniform_in(-SOFT_IRON_CROSS, SOFT_IRON_CROSS);
         let w = [[w00, e10, e20], [e10, w11, e21], [e20, e21, w22]];
         self.mag.soft_iron = w;
+    }
+
+    /// The soft iron the simulated user's calibration flight found for this installation (the
+    /// daemon's `magnetometer.soft_iron`): W⁻¹ within [`installation::SOFT_IRON_CALIBRATION_RESIDUAL`]
+    /// per element (symmetric), from the same stream after the installation's draws.
+    pub fn calibrated_soft_iron(&self, seed: u64) -> nalgebra::Matrix3<f64> {
+        use installation::SOFT_IRON_CALIBRATION_RESIDUAL as R;
+        let mut rng = crate::rng::Rng::stream(seed, SENSOR_INSTALLATION_STREAM);
+        for _ in 0..9 {
+            rng.uniform();
+        }
+        let w = nalgebra::Matrix3::from_fn(|i, j| self.mag.soft_iron[i][j]);
+        let inv = w.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity);
+        let mut e = nalgebra::Matrix3::zeros();
+        for i in 0..3 {
+            for j in 0..=i {
+                let v = R * rng.normal();
+                e[(i, j)] = v;
+                e[(j, i)] = v;
+            }
+        }
+        inv + e
     }
 }
 
