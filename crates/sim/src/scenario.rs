@@ -154,7 +154,12 @@ impl Scenario {
             ..TruthConfig::default()
         };
         let mut sensors = SensorsConfig::default();
-        sensors.draw_installation(seed);
+        // The paper's world flies the paper's installation as its authors identified and
+        // configured it (delays as configured, no soft iron); every other world draws its own.
+        let paper_world = world == World::paper();
+        if !paper_world {
+            sensors.draw_installation(seed);
+        }
         sensors.gps.origin = world.site;
         sensors.gps.week = world.start.week as i16;
         sensors.gps.tow_start_s = world.start.tow_s;
@@ -169,7 +174,11 @@ impl Scenario {
         let mag_calibration = heli_config::MagCalibration {
             hard_iron_t: (nalgebra::Vector3::from(hard_iron) + nalgebra::Vector3::from(residual))
                 * 1e-6,
-            soft_iron: sensors.calibrated_soft_iron(seed),
+            soft_iron: if paper_world {
+                nalgebra::Matrix3::identity()
+            } else {
+                sensors.calibrated_soft_iron(seed)
+            },
         };
         let hover = [0.0, 0.0, -3.0];
         let pilot_flies = |sensors: SensorsConfig, path: Path| Setup {

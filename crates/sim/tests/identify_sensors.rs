@@ -57,6 +57,17 @@ fn the_sensors_delays_and_the_soft_iron_are_found_within_their_intervals() {
         );
         let base = nav_daemon::settings::load_layers(&[d.join("daemon.toml")], None).expect("base");
         let id = nav_daemon::identify::identify(&[d.join("link.cap")], &base).expect("identify");
+        // The patch loads over the flown file and carries the identified delay.
+        let patch = d.join("patch.toml");
+        std::fs::write(&patch, nav_daemon::identify::patch_toml(&id, &base)).expect("patch");
+        let patched = nav_daemon::settings::load_layers(&[d.join("daemon.toml"), patch], None)
+            .unwrap_or_else(|e| panic!("seed {seed}: the patch does not load: {e}"));
+        if let Ok(f) = &id.sensors.delays[0].1 {
+            assert!(
+                (patched.measure.delays.gps_s - f.delay_s.value).abs() < 1e-4,
+                "seed {seed}: the patch's delays.gps_s"
+            );
+        }
         let _ = std::fs::remove_dir_all(&d);
         let truths = [truth.gps.latency_s, truth.baro.delay_s, truth.mag.latency_s];
         for ((spec, r), t) in id.sensors.delays.iter().zip(truths) {
@@ -102,6 +113,12 @@ fn the_sensors_delays_and_the_soft_iron_are_found_within_their_intervals() {
         base.measure.mag_calibration.soft_iron = nalgebra::Matrix3::identity();
         let caps: Vec<PathBuf> = dirs.iter().map(|d| d.join("link.cap")).collect();
         let id = nav_daemon::identify::identify(&caps, &base).expect("identify");
+        // The patch loads over the flown file, its soft iron the fit's.
+        let patch = dirs[0].join("patch.toml");
+        std::fs::write(&patch, nav_daemon::identify::patch_toml(&id, &base)).expect("patch");
+        let patched =
+            nav_daemon::settings::load_layers(&[dirs[0].join("daemon.toml"), patch], None)
+                .unwrap_or_else(|e| panic!("seed {seed}: the patch does not load: {e}"));
         for d in &dirs {
             let _ = std::fs::remove_dir_all(d);
         }
@@ -113,6 +130,15 @@ fn the_sensors_delays_and_the_soft_iron_are_found_within_their_intervals() {
         // Nearly level flights: the z scale is held at the base's when the tilts cannot separate
         // it from the z offset (the fit says so), else it is checked like the others.
         let held = m.z_scale_held.is_some();
+        let s_patched = patched.measure.mag_calibration.soft_iron;
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!(
+                    (s_patched[(i, j)] - m.soft_iron[i][j].value).abs() < 1e-5,
+                    "seed {seed}: the patch's soft_iron[{i}][{j}]"
+                );
+            }
+        }
         table += &format!(
             "seed {seed}: {} samples, {:.0}° of headings, body-z spread {:.2} µT, tilt σ {:.2}°, z scale {}\n",
             m.samples,
