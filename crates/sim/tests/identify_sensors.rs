@@ -89,7 +89,10 @@ fn the_sensors_delays_and_the_soft_iron_are_found_within_their_intervals() {
                         e.why.contains("too slow") && e.why.contains("needs about"),
                         "seed {seed}: {e}"
                     );
-                    table += &format!("seed {seed} {}: truth {t:.4}, refused\n", spec.key);
+                    table += &format!(
+                        "seed {seed} {}: truth {t:.4}, refused: {}\n",
+                        spec.key, e.why
+                    );
                 }
             }
         }
@@ -184,7 +187,7 @@ fn the_sensors_delays_and_the_soft_iron_are_found_within_their_intervals() {
             );
         }
     }
-    eprintln!("{table}");
+    eprintln!("{table}{inside} of {total} inside");
     // Honest intervals: the truth inside in 90 % of the identified values or more.
     assert!(
         inside as f64 >= 0.9 * total as f64,
