@@ -4,8 +4,8 @@
 //! So for each candidate d the sensor's samples y_k (at their stamps t_k) are compared with what
 //! the IMU says the same quantity did at t_k − d, r(t_k − d): the GPS velocity with the IMU's
 //! specific force integrated (rotated to NED, gravity added); the barometer's height with the
-//! vertical acceleration integrated twice; the magnetometer's heading with the gyros' yaw rate
-//! integrated. Integrated IMU signals drift (bias, unknown initial velocity), and the sensors have
+//! vertical acceleration integrated twice; the magnetometer's field in body axes with the field
+//! turned by the gyros' integrated rotation ([`body_field`]). Integrated IMU signals drift (bias, unknown initial velocity), and the sensors have
 //! slow errors of their own (GPS velocity errors correlated over seconds, the barometer's drift),
 //! so both sides go through the same high-pass L (each sample minus the mean of the samples within
 //! ±`window_s` of it, on the sensor's own sample times): a constant and a linear drift vanish and
@@ -215,31 +215,6 @@ pub fn integrated_height(imu: &[ImuFrame], g_mps2: f64) -> Reference<1> {
     Reference::new(out)
 }
 
-/// The gyros' integrated heading, rad: ψ̇ = (q sin φ + r cos φ)/cos θ with the estimate's roll
-/// and pitch (the Euler kinematics), from 0 at each segment's start.
-pub fn integrated_heading(imu: &[ImuFrame]) -> Reference<1> {
-    let mut out = Vec::with_capacity(imu.len());
-    let mut psi = 0.0;
-    let mut last: Option<(f64, f64)> = None;
-    for f in imu {
-        let (roll, pitch, _) = f.q_bn.euler_angles();
-        let w = f.omega_b_radps;
-        let rate = (w.y * roll.sin() + w.z * roll.cos()) / pitch.cos();
-        if !rate.is_finite() {
-            continue;
-        }
-        match last {
-            Some((t0, r0)) if f.t_s - t0 <= MAX_GAP_S && f.t_s > t0 => {
-                psi += 0.5 * (rate + r0) * (f.t_s - t0)
-            }
-            _ => psi = 0.0,
-        }
-        last = Some((f.t_s, rate));
-        out.push((f.t_s, [psi]));
-    }
-    Reference::new(out)
-}
-
 /// Length of the stretches over which [`body_field`] integrates the gyros alone, s.
 pub const ANCHOR_S: f64 = 4.0;
 
@@ -308,24 +283,6 @@ pub fn body_field(imu: &[ImuFrame], mag: &[(f64, [f64; 3])]) -> Reference<3> {
         r.segment.push(segment[k]);
     }
     r
-}
-
-/// The magnetometer's heading, rad, unwrapped: the field tilt-compensated with the estimate's roll
-/// and pitch, ψ = atan2(−ℓ_y, ℓ_x) (the declination is a constant, which the high-pass removes).
-pub fn mag_heading(samples: &[(f64, Vector3<f64>, (f64, f64))]) -> Vec<(f64, [f64; 1])> {
-    let mut out: Vec<(f64, [f64; 1])> = Vec::with_capacity(samples.len());
-    for &(t, m, (roll, pitch)) in samples {
-        let level = UnitQuaternion::from_euler_angles(roll, pitch, 0.0) * m;
-        let mut psi = (-level.y).atan2(level.x);
-        if !psi.is_finite() {
-            continue;
-        }
-        if let Some(&(_, [prev])) = out.last() {
-            psi += core::f64::consts::TAU * ((prev - psi) / core::f64::consts::TAU).round();
-        }
-        out.push((t, [psi]));
-    }
-    out
 }
 
 /// The high-pass's windows: for each sample, the index range of the samples of its segment within
@@ -678,8 +635,6 @@ mod tests {
             .collect();
         let v = integrated_velocity(&imu, g);
         assert!((v.at(2.0)[0] - 2.0).abs() < 1e-9 && v.at(2.0)[2].abs() < 1e-9);
-        let psi = integrated_heading(&imu);
-        assert!((psi.at(2.0)[0] - 1.0).abs() < 1e-9);
         let h = integrated_height(&imu, g);
         assert!(h.at(2.0)[0].abs() < 1e-9);
         // The gyros turn the field the magnetometer measured as the body turns.

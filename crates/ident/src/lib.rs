@@ -13,7 +13,9 @@
 //! [`Refusal`] that says what the flight lacks, rather than returning noise.
 //!
 //! Identified so far: the vertical channel, Eq. (8) — `Z_col`, `Col_s`, `Col_GE`, `Z_GE` and the
-//! collective's sense ([`vertical`]); the magnetometer's hard iron from the rotations ([`mag`]).
+//! collective's sense ([`vertical`]); the magnetometer's hard iron, and its soft and hard iron
+//! together, from the rotations ([`mag`]); each sensor's pure delay against the IMU ([`delay`]);
+//! the IMU's biases on the skids ([`bias`]); and what the model still misses ([`residual`]).
 
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
