@@ -29,6 +29,8 @@ use crate::navloop::NavLoop;
 use crate::replay::{link_bytes, ReplayError};
 use crate::settings::{self, Settings};
 
+pub mod sensors;
+
 /// What `identify` found.
 #[derive(Debug, Clone)]
 pub struct Identification {
@@ -40,6 +42,8 @@ pub struct Identification {
     pub tail: Result<TailFit, Refusal>,
     /// The cyclic map, τ_f, τ_s and Y_ped (Eqs. 2-4 from the accelerometers).
     pub rotor: Result<RotorFit, Refusal>,
+    /// The sensors' delays, the soft iron, the IMU's biases and the model's residual.
+    pub sensors: sensors::SensorIdentification,
     /// Frames read, and those flown in manual mode off the skids.
     pub frames: u64,
     /// See [`Self::frames`].
@@ -123,6 +127,7 @@ pub fn identify(captures: &[PathBuf], settings: &Settings) -> Result<Identificat
     Ok(Identification {
         tail,
         rotor,
+        sensors: sensors::identify(captures, settings, &all)?,
         vertical: vertical::fit(&all, &ch),
         hard_iron: mag::fit_hard_iron(&all),
         frames,
@@ -350,7 +355,7 @@ pub fn patch_toml(id: &Identification, base: &Settings) -> String {
          [airframe]\n",
     );
     let mut magnetometer = String::new();
-    if let Ok(h) = &id.hard_iron {
+    if let (Ok(h), false) = (&id.hard_iron, sensors::writes_magnetometer(&id.sensors)) {
         // The fit is over samples the base calibrated, S·(raw − b): its offset r adds S⁻¹ r to b.
         let cal = &base.measure.mag_calibration;
         let r = nalgebra::Vector3::from(h.residual_ut.map(|e| e.value)) * 1e-6;
@@ -416,6 +421,7 @@ pub fn patch_toml(id: &Identification, base: &Settings) -> String {
         );
     }
     s.push_str(&magnetometer);
+    s.push_str(&sensors::patch_toml(&id.sensors));
     s
 }
 
@@ -669,7 +675,8 @@ pub fn run(captures: &[PathBuf], config: &[PathBuf], out: &Path) -> Result<Ident
         ("patch.toml", patch_toml(&id, &base)),
         (
             "report.md",
-            report_md(&id, captures) + &hard_iron_md(&id) + &rotor_md(&id),
+            report_md(&id, captures) + &hard_iron_md(&id) + &rotor_md(&id)
+                + &sensors::report_md(&id.sensors),
         ),
     ];
     files.extend(plots(&id, &base));

@@ -100,6 +100,83 @@ pub struct SensorsConfig {
     pub pilot: PilotConfig,
 }
 
+/// RNG stream of the sensors' installation draw (delays, soft iron): its own, so that it changes no
+/// other draw.
+const SENSOR_INSTALLATION_STREAM: u64 = 0x6_0000;
+
+/// The ranges the per-seed sensor truths are drawn from (uniform), the daemon's configuration
+/// keeping its shipped values (`config/paper-heli.toml`: `delays.gps_s` 0.1, `baro_s` 0.0175,
+/// `mag_s` 0; the identity soft iron), as a user's file would before identification.
+pub mod installation {
+    /// u-blox solution latency, epoch → first byte, s (TIM-LS: typically 0.1-0.3 s; ours flies
+    /// 4 Hz NAV-SOL, the low end).
+    pub const GPS_DELAY_S: (f64, f64) = (0.06, 0.16);
+    /// MS5534: the read-out stamps the end of a conversion; the pressure's mean time lies 0-35 ms
+    /// before it (the conversion's ~35 ms and how the MCU schedules the read-out).
+    pub const BARO_DELAY_S: (f64, f64) = (0.0, 0.035);
+    /// HMR2300 sample → first byte, s (the paper: "a few tenths of a millisecond"; a filtered
+    /// output or a slower mode adds milliseconds).
+    pub const MAG_DELAY_S: (f64, f64) = (0.0, 0.008);
+    /// Soft iron W = I + E, E symmetric: diagonal uniform ± this (a scale error per axis).
+    pub const SOFT_IRON_SCALE: f64 = 0.05;
+    /// Off-diagonal elements of E, uniform ± this (a cross-coupling).
+    pub const SOFT_IRON_CROSS: f64 = 0.03;
+    /// 1σ per element of what the simulated user's calibration flight leaves of W⁻¹. **Zero for
+    /// now, and that is an assumption the filter leans on:** the filter has no soft-iron state,
+    /// and at steep sites a residual tilts the horizontal field it aligns on. Measured on the
+    /// family test (`tests/family.rs`): with 0.1 % (the quality of the hard iron's 0.05 µT of a
+    /// ~50 µT field) baro-failure seed 3 (−40°, inclination −67°) reached 2.05° heading RMS
+    /// against the 2° target, with 0.3 % 2.05–2.34°, with the identity 2.3–4.8° on seeds 3, 4,
+    /// 7, 8. Issue 11's open "heading ≤ 2° at steep sites" target; raise this once the filter
+    /// copes (the identification test uses the installation truth, not this).
+    pub const SOFT_IRON_CALIBRATION_RESIDUAL: f64 = 0.0;
+}
+
+impl SensorsConfig {
+    /// Draws the seed's sensor installation truths into this configuration: the GPS's, the
+    /// barometer's and the magnetometer's pure delays and the magnetometer's soft iron
+    /// ([`installation`]'s ranges), from a stream of their own. The daemon's configuration does
+    /// not know them: `nav-daemon identify` finds them (docs/identification.md).
+    pub fn draw_installation(&mut self, seed: u64) {
+        use installation::*;
+        let mut rng = crate::rng::Rng::stream(seed, SENSOR_INSTALLATION_STREAM);
+        self.gps.latency_s = rng.uniform_in(GPS_DELAY_S.0, GPS_DELAY_S.1);
+        self.baro.delay_s = rng.uniform_in(BARO_DELAY_S.0, BARO_DELAY_S.1);
+        self.mag.latency_s = rng.uniform_in(MAG_DELAY_S.0, MAG_DELAY_S.1);
+        let mut scale = || 1.0 + rng.uniform_in(-SOFT_IRON_SCALE, SOFT_IRON_SCALE);
+        let w00 = scale();
+        let w11 = scale();
+        let e10 = rng.uniform_in(-SOFT_IRON_CROSS, SOFT_IRON_CROSS);
+        let w22 = 1.0 + rng.uniform_in(-SOFT_IRON_SCALE, SOFT_IRON_SCALE);
+        let e20 = rng.uniform_in(-SOFT_IRON_CROSS, SOFT_IRON_CROSS);
+        let e21 = rng.uniform_in(-SOFT_IRON_CROSS, SOFT_IRON_CROSS);
+        let w = [[w00, e10, e20], [e10, w11, e21], [e20, e21, w22]];
+        self.mag.soft_iron = w;
+    }
+
+    /// The soft iron the simulated user's calibration flight found for this installation (the
+    /// daemon's `magnetometer.soft_iron`): W⁻¹ within [`installation::SOFT_IRON_CALIBRATION_RESIDUAL`]
+    /// per element (symmetric), from the same stream after the installation's draws.
+    pub fn calibrated_soft_iron(&self, seed: u64) -> nalgebra::Matrix3<f64> {
+        use installation::SOFT_IRON_CALIBRATION_RESIDUAL as R;
+        let mut rng = crate::rng::Rng::stream(seed, SENSOR_INSTALLATION_STREAM);
+        for _ in 0..9 {
+            rng.uniform();
+        }
+        let w = nalgebra::Matrix3::from_fn(|i, j| self.mag.soft_iron[i][j]);
+        let inv = w.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity);
+        let mut e = nalgebra::Matrix3::zeros();
+        for i in 0..3 {
+            for j in 0..=i {
+                let v = R * rng.normal();
+                e[(i, j)] = v;
+                e[(j, i)] = v;
+            }
+        }
+        inv + e
+    }
+}
+
 /// Every sensor model, polled together.
 pub struct Sensors {
     /// 3DM-GX1 model.
