@@ -13,6 +13,12 @@
 //!
 //! `cargo bench -p heli-peer-px4 --bench paired` (about 20 s; `-- BLOCKS` sets the number of
 //! blocks, 6000 by default).
+//!
+//! For instruction counts, `-- count FILTER STREAM FRAMES [dry]` builds FRAMES frames of one
+//! stream (`cycle`: IMU and magnetometer only, the 75 Hz cycle; `mixed`: with the barometer and
+//! GPS, for the mean frame) and feeds them, untimed, to one warmed-up filter (`helicopter`,
+//! `kinematic` or `px4`), or not with `dry`; to be run under `valgrind --tool=callgrind`: the
+//! difference of the two totals over FRAMES is the filter's count per frame.
 
 mod common;
 
@@ -32,7 +38,59 @@ fn quantile(v: &mut [f64], p: f64) -> f64 {
     v.get(i).copied().unwrap_or(f64::NAN)
 }
 
+/// `count FILTER STREAM FRAMES [dry]`: see the module's doc. For our filters it prints a hash of
+/// the bits of the final state and covariance, so that two builds can be shown to compute the same
+/// numbers bit for bit over the stream (replays included).
+fn count(args: &[String]) {
+    let arg = |i: usize| args.get(i).map_or("", String::as_str);
+    let with_slow_aids = match arg(1) {
+        "cycle" => false,
+        "mixed" => true,
+        other => panic!("count: stream {other:?}: cycle or mixed"),
+    };
+    let frames: u64 = arg(2).parse().unwrap_or(0);
+    let dry = arg(3) == "dry";
+    let run = |filter: &mut dyn Stepper| {
+        for k in WARM_UP_FRAMES..WARM_UP_FRAMES + frames {
+            let input = black_box(frame(k, with_slow_aids));
+            if !dry {
+                filter.feed(&input);
+            }
+        }
+    };
+    let model = match arg(0) {
+        "helicopter" => ProcessModel::Helicopter,
+        "kinematic" => ProcessModel::Kinematic,
+        "px4" => {
+            run(&mut px4());
+            return;
+        }
+        other => panic!("count: filter {other:?}: helicopter, kinematic or px4"),
+    };
+    let mut filter = ours(model);
+    run(&mut filter);
+    // FNV-1a over the bits of X and P.
+    let bits = filter
+        .state()
+        .0
+        .iter()
+        .chain(filter.covariance().iter())
+        .map(|v| v.to_bits());
+    let hash = bits.fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b).wrapping_mul(0x0000_0100_0000_01b3)
+    });
+    println!("state and covariance bits: {hash:016x}");
+}
+
 fn main() {
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
+    if args.first().map(String::as_str) == Some("count") {
+        count(&args[1..]);
+        return;
+    }
     // `cargo bench` passes `--bench`; a bare number is the block count.
     let blocks: u64 = std::env::args()
         .skip(1)
