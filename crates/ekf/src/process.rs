@@ -348,14 +348,26 @@ impl Linearisation {
     }
 
     /// M Aᵀ as columns: column j is Σₖ a_jk M[:, k] (one column axpy per non-zero of row j).
+    ///
+    /// Each column is built in place of a zero-filled matrix: its first term is written as
+    /// `0.0 + a x` (the same value, bit for bit, as adding it to a zeroed column, −0 included), and
+    /// a row of A with no non-zero gives a zero column. The 4 kB memset per product that the
+    /// zero-filled version paid (libc's `rep stos`) is gone; the result is bit-identical.
     fn times_transpose(&self, m: &Columns) -> Columns {
-        let mut out = [[0.0; N]; N];
-        for (j, dst) in out.iter_mut().enumerate() {
-            for (k, a) in self.row(j) {
-                axpy(dst, a, &m[k]);
+        core::array::from_fn(|j| {
+            let mut it = self.row(j);
+            match it.next() {
+                None => [0.0; N],
+                Some((k, a)) => {
+                    let first = &m[k];
+                    let mut dst: [f64; N] = core::array::from_fn(|i| 0.0 + a * first[i]);
+                    for (k, a) in it {
+                        axpy(&mut dst, a, &m[k]);
+                    }
+                    dst
+                }
             }
-        }
-        out
+        })
     }
 }
 
@@ -394,12 +406,8 @@ pub fn propagate(p: &mut Cov, lin: &Linearisation, q_diag: &Vector, dt_s: f64) {
     // w[j] = column j of W; zt[k] = row k of Z (Z transposed, so that a row of A Z is a sum of
     // contiguous rows).
     let mut w = lin.times_transpose(&p.data.0);
-    let mut zt = [[0.0; N]; N];
-    for (j, wj) in w.iter().enumerate() {
-        for (k, v) in wj.iter().enumerate() {
-            zt[k][j] = *v;
-        }
-    }
+    // Every entry written once (no zero-fill first).
+    let mut zt: Columns = core::array::from_fn(|k| core::array::from_fn(|j| w[j][k]));
     match q_extra {
         None => {
             for j in 0..N {
@@ -522,6 +530,77 @@ mod tests {
                 rel(&fast, &reference)
             );
             assert_eq!(fast, fast.transpose());
+        }
+    }
+
+    /// M Aᵀ as the zero-filled version computed it: a zeroed matrix, then one axpy per non-zero.
+    fn zero_filled_times_transpose(lin: &Linearisation, m: &Columns) -> Columns {
+        let mut out = [[0.0; N]; N];
+        for (j, dst) in out.iter_mut().enumerate() {
+            for (k, a) in lin.row(j) {
+                axpy(dst, a, &m[k]);
+            }
+        }
+        out
+    }
+
+    fn bits(m: &Columns) -> Vec<u64> {
+        m.iter().flatten().map(|v| v.to_bits()).collect()
+    }
+
+    #[test]
+    fn the_products_without_zero_fill_are_bit_identical_to_the_zero_filled_ones() {
+        let mut rng = Rng(0xB17);
+        let params = Parameters::paper_airframe();
+        for trial in 0..200 {
+            // Random sparse A with empty rows, and entries of M that are ±0 or tiny, where a
+            // dropped `0.0 +` would show in the sign of a zero.
+            let mut a = sparse_random(&mut rng, [0.05, 0.2, 0.5][trial % 3], 10.0);
+            if trial % 2 == 0 {
+                a.row_mut(trial % N).fill(0.0);
+            }
+            let m: Columns = core::array::from_fn(|_| {
+                core::array::from_fn(|_| match rng.next() {
+                    r if r < -0.8 => -0.0,
+                    r if r < -0.6 => 0.0,
+                    r => r * 1e-300,
+                })
+            });
+            let lin = Linearisation::new(a, None);
+            let (fast, reference) = (
+                lin.times_transpose(&m),
+                zero_filled_times_transpose(&lin, &m),
+            );
+            assert_eq!(bits(&fast), bits(&reference), "trial {trial}");
+        }
+        // The models' own A at hover and at a perturbed state.
+        let imu = ImuSample {
+            f_b_mps2: Vector3::new(0.3, -0.2, -9.7),
+            omega_b_radps: Vector3::new(0.1, -0.05, 0.2),
+        };
+        let noise = ImuInputNoise {
+            accel_density: 0.05,
+            gyro_density: 0.003,
+        };
+        for model in [ProcessModel::Helicopter, ProcessModel::Kinematic] {
+            for on_ground in [false, true] {
+                let mut x = hover_state();
+                x.0 += Vector::from_fn(|_, _| 0.1 * rng.next());
+                x.normalize_quaternion();
+                let inputs = Inputs {
+                    controls: Controls::default(),
+                    on_ground,
+                    imu: Some(imu),
+                    params: &params,
+                };
+                let (_, lin) = Linearisation::at(model, &x, &inputs, &noise);
+                let p = rng.spd(3.0);
+                let (fast, reference) = (
+                    lin.times_transpose(&p.data.0),
+                    zero_filled_times_transpose(&lin, &p.data.0),
+                );
+                assert_eq!(bits(&fast), bits(&reference), "{model:?}, {on_ground}");
+            }
         }
     }
 
