@@ -5,13 +5,20 @@ use std::path::{Path, PathBuf};
 
 use crate::ReportError;
 
-/// One CSV file, read whole; cells are parsed on demand, column by column.
+/// One CSV file, read whole and split into cells once; a cell's number is parsed on demand, column
+/// by column (a column read no longer splits every row again: the report reads a dozen columns of
+/// files with tens of thousands of rows).
 #[derive(Debug)]
 pub(crate) struct Table {
     path: PathBuf,
     header: Vec<String>,
-    /// (1-based line number in the file, the line's text), blank lines left out.
-    rows: Vec<(usize, String)>,
+    /// The 1-based line number in the file of each data row, blank lines left out.
+    lines: Vec<usize>,
+    /// Every data cell's trimmed text, row after row, concatenated.
+    cells: String,
+    /// The end of each cell in `cells`, row-major (`header.len()` a row); a cell starts where the
+    /// one before it ends.
+    ends: Vec<usize>,
 }
 
 impl Table {
@@ -37,7 +44,7 @@ impl Table {
             Some((_, h)) => h.split(',').map(|c| c.trim().to_owned()).collect(),
             None => Vec::new(),
         };
-        let mut rows = Vec::new();
+        let (mut row_lines, mut cells, mut ends) = (Vec::new(), String::new(), Vec::new());
         for (line, l) in lines {
             let found = l.split(',').count();
             if found != header.len() {
@@ -48,9 +55,19 @@ impl Table {
                     found,
                 });
             }
-            rows.push((line, l.to_owned()));
+            for cell in l.split(',') {
+                cells.push_str(cell.trim());
+                ends.push(cells.len());
+            }
+            row_lines.push(line);
         }
-        Ok(Self { path, header, rows })
+        Ok(Self {
+            path,
+            header,
+            lines: row_lines,
+            cells,
+            ends,
+        })
     }
 
     /// The file's path, for error messages.
@@ -60,12 +77,12 @@ impl Table {
 
     /// Number of data rows (the header not counted).
     pub(crate) fn len(&self) -> usize {
-        self.rows.len()
+        self.lines.len()
     }
 
     /// The file line (1-based) of data row `row` (0-based).
     pub(crate) fn line(&self, row: usize) -> usize {
-        self.rows.get(row).map_or(0, |r| r.0)
+        self.lines.get(row).copied().unwrap_or(0)
     }
 
     /// The values of the column named `column`, one per data row.
@@ -78,12 +95,20 @@ impl Table {
                 file: self.path.clone(),
                 column: column.to_owned(),
             })?;
-        self.rows
+        let width = self.header.len();
+        self.lines
             .iter()
-            .map(|(line, text)| {
+            .enumerate()
+            .map(|(row, line)| {
                 // The width was checked when the file was read, so the cell exists; an absent one
                 // would still be reported, as an empty number, never a panic.
-                let cell = text.split(',').nth(idx).unwrap_or("").trim();
+                let k = row * width + idx;
+                let start = match k.checked_sub(1) {
+                    Some(before) => self.ends.get(before).copied().unwrap_or(0),
+                    None => 0,
+                };
+                let end = self.ends.get(k).copied().unwrap_or(start);
+                let cell = self.cells.get(start..end).unwrap_or("");
                 cell.parse::<f64>().map_err(|_| ReportError::BadNumber {
                     file: self.path.clone(),
                     line: *line,
