@@ -604,6 +604,146 @@ mod tests {
         }
     }
 
+    type Block = (core::ops::Range<usize>, core::ops::Range<usize>);
+
+    /// A's structurally non-zero blocks, from the equations (`docs/estimator.md`, "Prediction"):
+    /// (rows, columns), the derivatives of the row states depending on the column states.
+    /// Everything outside them is zero at every state, control and IMU sample.
+    fn structural_blocks(model: ProcessModel, on_ground: bool) -> Vec<Block> {
+        use heli_model::state::block::*;
+        let z = s::Z..s::Z + 1;
+        let diagonal = |r: core::ops::Range<usize>| r.map(|i| (i..i + 1, i..i + 1));
+        // Ẋ = R(q) V (both models, both modes).
+        let mut out = vec![(POSITION, VELOCITY), (POSITION, QUATERNION)];
+        match model {
+            ProcessModel::Helicopter => {
+                // q̇ = ½ q ⊗ Ω.
+                out.extend([(QUATERNION, QUATERNION), (QUATERNION, RATES)]);
+                if on_ground {
+                    // V̇ = −V/τ, Ω̇ = −Ω/τ.
+                    out.extend(diagonal(VELOCITY).chain(diagonal(RATES)));
+                } else {
+                    // Eq. 1: V̇ = −Ω×V + (R_aero(T(z), a, b) + F_tail + m Rᵀg + F_u)/m (the
+                    // ground effect makes T depend on z); Ω̇ = I⁻¹(Γ − Ω×IΩ) with
+                    // Γ = M_aero(T(z), a, b) + M_β(a, b) + M_gyro(p, q) + M_tail + Q_mr + Γ_u.
+                    for cols in [z.clone(), VELOCITY, QUATERNION, RATES, FLAPPING] {
+                        out.push((VELOCITY, cols));
+                    }
+                    out.extend(diagonal(UNKNOWN_FORCE).map(|(c, _)| (c.start - 14..c.end - 14, c)));
+                    for cols in [z, RATES, FLAPPING] {
+                        out.push((RATES, cols));
+                    }
+                    out.extend(
+                        diagonal(UNKNOWN_TORQUE).map(|(c, _)| (c.start - 10..c.end - 10, c)),
+                    );
+                }
+                // Eqs. 2-4: flapping through the Bell mixer (c, d), the Bell bar.
+                for cols in [RATES, FLAPPING, BELL_BAR] {
+                    out.push((FLAPPING, cols));
+                }
+                out.extend([(BELL_BAR, RATES), (BELL_BAR, BELL_BAR)]);
+                out.extend(diagonal(UNKNOWN_FORCE).chain(diagonal(UNKNOWN_TORQUE)));
+            }
+            ProcessModel::Kinematic => {
+                // V̇ = f + Rᵀg − Ω×V with the measured f and Ω; q̇ = ½ q ⊗ Ω_measured.
+                out.extend([
+                    (VELOCITY, VELOCITY),
+                    (VELOCITY, QUATERNION),
+                    (QUATERNION, QUATERNION),
+                ]);
+                // The rates follow the gyro, the rest decays.
+                out.extend(diagonal(s::P..N));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn a_is_zero_outside_its_structural_pattern_at_random_states_and_controls() {
+        let mut rng = Rng(0x5EED);
+        let params = Parameters::paper_airframe();
+        let noise = ImuInputNoise {
+            accel_density: 0.05,
+            gyro_density: 0.003,
+        };
+        for model in [ProcessModel::Helicopter, ProcessModel::Kinematic] {
+            for on_ground in [false, true] {
+                let blocks = structural_blocks(model, on_ground);
+                let mut pattern = [[false; N]; N];
+                for (rows, cols) in &blocks {
+                    for i in rows.clone() {
+                        for j in cols.clone() {
+                            pattern[i][j] = true;
+                        }
+                    }
+                }
+                let mut seen = [[false; N]; N];
+                for _ in 0..200 {
+                    let mut x = hover_state();
+                    x.0 += Vector::from_fn(|_, _| rng.next());
+                    x.normalize_quaternion();
+                    let controls = Controls {
+                        delta_lat: 200.0 * rng.next(),
+                        delta_lon: 200.0 * rng.next(),
+                        delta_col: 200.0 * rng.next(),
+                        delta_ped: 200.0 * rng.next(),
+                        throttle: 200.0 * rng.next(),
+                    };
+                    let imu = ImuSample {
+                        f_b_mps2: Vector3::new(rng.next(), rng.next(), -9.8 + rng.next()),
+                        omega_b_radps: Vector3::new(rng.next(), rng.next(), rng.next()),
+                    };
+                    let inputs = Inputs {
+                        controls,
+                        on_ground,
+                        imu: Some(imu),
+                        params: &params,
+                    };
+                    let (_, lin) = Linearisation::at(model, &x, &inputs, &noise);
+                    for (i, row) in seen.iter_mut().enumerate() {
+                        for (j, v) in row.iter_mut().enumerate() {
+                            let a = lin.a[(i, j)];
+                            assert!(a.is_finite());
+                            if a != 0.0 {
+                                assert!(
+                                    pattern[i][j],
+                                    "{model:?}, on ground {on_ground}: a[{i}][{j}] = {a}"
+                                );
+                                *v = true;
+                            }
+                        }
+                    }
+                }
+                let count = |m: &[[bool; N]; N]| m.iter().flatten().filter(|b| **b).count();
+                println!(
+                    "{model:?}, on ground {on_ground}: {} structural non-zeros, {} seen",
+                    count(&pattern),
+                    count(&seen)
+                );
+                for i in 0..N {
+                    let row: String = (0..N)
+                        .map(|j| match (pattern[i][j], seen[i][j]) {
+                            (true, true) => '#',
+                            (true, false) => 'o',
+                            _ => '.',
+                        })
+                        .collect();
+                    println!("{i:2} {row}");
+                }
+                // The blocks are the structure, not a loose bound: each has a non-zero somewhere
+                // (within a block some entries are zero by the equations, e.g. u̇ does not depend
+                // on u; the run-time pattern skips those too).
+                for (rows, cols) in &blocks {
+                    let hit = rows.clone().any(|i| cols.clone().any(|j| seen[i][j]));
+                    assert!(
+                        hit,
+                        "{model:?}, {on_ground}: block {rows:?} x {cols:?} all zero"
+                    );
+                }
+            }
+        }
+    }
+
     fn a_at_hover(on_ground: bool) -> Cov {
         let params = Parameters::paper_airframe();
         let x = hover_state();
