@@ -143,6 +143,73 @@ mod tests {
         ));
     }
 
+    /// A column as the version that split each row again for every column read computed it.
+    fn column_by_resplitting(text: &str, column: &str) -> Vec<Result<f64, String>> {
+        let mut lines = text
+            .lines()
+            .map(|l| l.trim_end_matches('\r'))
+            .filter(|l| !l.trim().is_empty());
+        let header: Vec<&str> = lines
+            .next()
+            .unwrap_or("")
+            .split(',')
+            .map(str::trim)
+            .collect();
+        let idx = header.iter().position(|h| *h == column).unwrap_or(0);
+        lines
+            .map(|l| {
+                let cell = l.split(',').nth(idx).unwrap_or("").trim();
+                cell.parse::<f64>().map_err(|_| cell.to_owned())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn columns_split_once_equal_columns_resplit_per_read_cell_for_cell() {
+        let mut text = String::from(" t_s ,x,  y\r,name\n");
+        for i in 0..500u32 {
+            let cells = [
+                format!("{}", f64::from(i) * 0.1),
+                format!(" {:e} ", f64::from(i).sin()),
+                if i % 7 == 0 {
+                    " ".into()
+                } else {
+                    format!("-{i}.5\r")
+                },
+                if i % 11 == 0 {
+                    "nan".into()
+                } else {
+                    "x1".into()
+                },
+            ];
+            text.push_str(&cells.join(","));
+            text.push_str(if i % 3 == 0 { "\r\n\n" } else { "\n" });
+        }
+        let t = Table::parse("f.csv".into(), &text).unwrap();
+        for name in ["t_s", "x", "y", "name"] {
+            let reference = column_by_resplitting(&text, name);
+            match t.column(name) {
+                Ok(values) => {
+                    let expected: Vec<u64> = reference
+                        .iter()
+                        .map(|v| v.clone().map_or(0, f64::to_bits))
+                        .collect();
+                    assert!(reference.iter().all(Result::is_ok), "{name}");
+                    let got: Vec<u64> = values.iter().map(|v| v.to_bits()).collect();
+                    assert_eq!(got, expected, "{name}");
+                }
+                Err(ReportError::BadNumber {
+                    line, text: cell, ..
+                }) => {
+                    let first = reference.iter().position(Result::is_err).unwrap();
+                    assert_eq!(Err(cell), reference[first].clone().map(|_| ()), "{name}");
+                    assert_eq!(line, t.line(first), "{name}");
+                }
+                Err(e) => panic!("{name}: {e:?}"),
+            }
+        }
+    }
+
     #[test]
     fn an_empty_file_has_no_columns_and_a_short_row_is_refused() {
         let t = Table::parse("e.csv".into(), "").unwrap();
