@@ -349,24 +349,16 @@ impl Linearisation {
 
     /// M Aᵀ as columns: column j is Σₖ a_jk M[:, k] (one column axpy per non-zero of row j).
     ///
-    /// Each column is built in place of a zero-filled matrix: its first term is written as
-    /// `0.0 + a x` (the same value, bit for bit, as adding it to a zeroed column, −0 included), and
-    /// a row of A with no non-zero gives a zero column. The 4 kB memset per product that the
-    /// zero-filled version paid (libc's `rep stos`) is gone; the result is bit-identical.
+    /// Each column is zeroed and summed on its own (184 bytes, a few vector stores) rather than the
+    /// whole 4 kB matrix zero-filled first (libc's `memset`, `rep stos`): the same operations on
+    /// every entry, so the result is bit-identical.
     fn times_transpose(&self, m: &Columns) -> Columns {
         core::array::from_fn(|j| {
-            let mut it = self.row(j);
-            match it.next() {
-                None => [0.0; N],
-                Some((k, a)) => {
-                    let first = &m[k];
-                    let mut dst: [f64; N] = core::array::from_fn(|i| 0.0 + a * first[i]);
-                    for (k, a) in it {
-                        axpy(&mut dst, a, &m[k]);
-                    }
-                    dst
-                }
+            let mut dst = [0.0; N];
+            for (k, a) in self.row(j) {
+                axpy(&mut dst, a, &m[k]);
             }
+            dst
         })
     }
 }
@@ -554,7 +546,7 @@ mod tests {
         let params = Parameters::paper_airframe();
         for trial in 0..200 {
             // Random sparse A with empty rows, and entries of M that are ±0 or tiny, where a
-            // dropped `0.0 +` would show in the sign of a zero.
+            // changed order or a dropped zero would show (in the sign of a zero, too).
             let mut a = sparse_random(&mut rng, [0.05, 0.2, 0.5][trial % 3], 10.0);
             if trial % 2 == 0 {
                 a.row_mut(trial % N).fill(0.0);
