@@ -274,6 +274,12 @@ fn sequential<const M: usize>(
     r: &SVector<f64, M>,
 ) -> bool {
     for (m, row) in rows.iter().enumerate() {
+        if m > 0 {
+            // The components write P's upper triangle only, mirrored once after the last: this
+            // one reads whole columns of P only in its own C columns, so those are completed from
+            // the upper triangle first (exact copies: the same values as a full mirror gives).
+            complete_columns(p, row);
+        }
         let pc = if m == 0 { *pc0 } else { row.times(p) };
         let s = row.dot(&pc) + r[m];
         if !(s > 0.0 && s.is_finite()) {
@@ -292,6 +298,7 @@ fn sequential<const M: usize>(
             joseph_scalar(None, p, row, &pc, &k, r[m]);
         }
     }
+    mirror_upper(&mut p.data.0);
     all_finite(x.as_slice()) && all_finite(p.as_slice())
 }
 
@@ -335,7 +342,7 @@ fn normalised_innovation_squared<const M: usize>(
 
 /// The scalar Joseph form in place (module documentation): A = P − k pcᵀ, then
 /// P⁺ = A − (A cᵀ) kᵀ + r k kᵀ = A + (r k − A cᵀ) kᵀ; column by column, the rows from 0 to the
-/// diagonal, then the upper triangle is mirrored onto the lower one.
+/// diagonal; the lower triangle is left stale (the caller mirrors it once per measurement).
 ///
 /// In exact arithmetic A cᵀ = r k (so the second correction vanishes: P⁺ = A, the short form);
 /// d = r k − A cᵀ, computed from the rounded entries of A, is the round-off that the Joseph form's
@@ -382,7 +389,20 @@ fn joseph_scalar(
             }
         }
     }
-    mirror_upper(cols);
+}
+
+/// Completes the lower part of `row`'s columns of P from its upper triangle (P\[i]\[j] = P\[j]\[i]
+/// for i > j).
+fn complete_columns(p: &mut Cov, row: &SparseRow) {
+    let cols = &mut p.data.0;
+    for (j, _) in row.entries() {
+        let (left, later) = cols.split_at_mut(j + 1);
+        if let Some(col) = left.last_mut() {
+            for (v, later_col) in col.iter_mut().skip(j + 1).zip(later.iter()) {
+                *v = later_col[j];
+            }
+        }
+    }
 }
 
 /// Copies the upper triangle of a matrix stored as columns onto its lower triangle.
