@@ -33,6 +33,14 @@ pub enum FrameError {
         /// The 2-bit (sensor frame) or 8-bit (command frame) mode value received.
         found: u8,
     },
+    /// A radio frame's length byte exceeds [`crate::RADIO_PAYLOAD_MAX`].
+    PayloadLength {
+        /// The length byte received.
+        found: u8,
+    },
+    /// A radio frame's CRC matched but its payload is not validly stuffed (an escape at its end, a
+    /// reserved byte unescaped, or an escape of a byte that needs none).
+    Stuffing,
 }
 
 impl core::fmt::Display for FrameError {
@@ -50,6 +58,8 @@ impl core::fmt::Display for FrameError {
                 )
             }
             Self::Mode { found } => write!(f, "invalid mode value {found}"),
+            Self::PayloadLength { found } => write!(f, "radio payload length {found} too long"),
+            Self::Stuffing => write!(f, "radio payload badly stuffed"),
         }
     }
 }

@@ -11,7 +11,11 @@
 //!   widths and the answered frame's `seq` and `imu_mcu_time_us`, by which the MCU refuses a command
 //!   answering a frame older than its configured age (40 ms) however long the board was stalled.
 //!
-//! Both are encoded into fixed arrays and decoded by a [`StreamDecoder`] that accepts byte chunks split
+//! * both ways, the ground station's radio bytes in [`RadioFrame`]s (DOWNLINK board → MCU, UPLINK
+//!   MCU → board), byte-stuffed so a payload never holds a fixed frame; a [`LinkDecoder`] finds them
+//!   beside the direction's fixed frames.
+//!
+//! The fixed frames are encoded into fixed arrays and decoded by a [`StreamDecoder`] that accepts byte chunks split
 //! anywhere, resynchronises after garbage without losing the next intact frame, and counts what it
 //! dropped. Nothing here allocates or panics on input; `no_std` so the firmware uses the same code.
 #![no_std]
@@ -31,6 +35,7 @@ mod crc16;
 mod error;
 pub mod layout;
 mod mux;
+mod radio;
 mod sensor_frame;
 mod stream;
 mod wire;
@@ -41,6 +46,10 @@ pub use command_frame::{
 pub use crc16::{crc16, LINK_CRC};
 pub use error::FrameError;
 pub use mux::{MuxId, MuxSlot, MUX_CYCLE};
+pub use radio::{
+    is_reserved, LinkDecoder, LinkEvent, LinkStats, RadioFrame, DOWNLINK_SYNC, ESCAPE,
+    RADIO_FRAME_MAX, RADIO_FRAME_VERSION, RADIO_OVERHEAD, RADIO_PAYLOAD_MAX, UPLINK_SYNC,
+};
 pub use sensor_frame::{
     BaroField, Fresh, GpsField, MagField, PwmChannel, SensorFrame, Status, IMU_MESSAGE_LEN,
     PWM_CHANNELS, SENSOR_FRAME_LEN, SENSOR_SYNC,

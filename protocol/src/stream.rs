@@ -163,9 +163,10 @@ impl<F: LinkFrame> StreamDecoder<F> {
                     FrameError::Mode { .. } => &mut self.stats.mode_errors,
                     // Sync, version and length were checked while the candidate grew.
                     FrameError::Version { .. } => &mut self.stats.version_errors,
-                    FrameError::Sync { .. } | FrameError::Length { .. } => {
-                        &mut self.stats.crc_errors
-                    }
+                    FrameError::Sync { .. }
+                    | FrameError::Length { .. }
+                    | FrameError::PayloadLength { .. }
+                    | FrameError::Stuffing => &mut self.stats.crc_errors,
                 };
                 *counter = counter.wrapping_add(1);
                 self.resync();
