@@ -8,6 +8,8 @@
 //! * [`handoff`]: the lock-free Fig. 4 double buffer between an interrupt handler and the main loop.
 //! * [`failover`]: who drives the servos at reset, at boot and when the main loop stalls, and the
 //!   independent watchdog's setting.
+//! * [`radio`]: the ground station's radio, relayed to and from the link, and the MCU's own
+//!   heartbeat while the daemon is silent.
 #![no_std]
 #![deny(missing_docs, unsafe_code)]
 #![cfg_attr(
@@ -26,5 +28,6 @@ pub mod framer;
 pub mod handoff;
 pub mod inputs;
 pub mod mcu;
+pub mod radio;
 pub mod startup;
 mod sync;

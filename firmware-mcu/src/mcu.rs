@@ -10,8 +10,9 @@
 use core::sync::atomic::{AtomicU32, Ordering};
 
 use heli_protocol::{
-    BaroField, CommandFrame, Fresh, GpsField, MagField, MuxId, MuxSlot, PwmChannel, SensorFrame,
-    Status, StreamDecoder, MUX_CYCLE, PWM_CHANNELS, SENSOR_FRAME_LEN, SERVO_CHANNELS,
+    BaroField, CommandFrame, Fresh, GpsField, LinkDecoder, LinkEvent, MagField, MuxId, MuxSlot,
+    PwmChannel, SensorFrame, Status, DOWNLINK_SYNC, MUX_CYCLE, PWM_CHANNELS, RADIO_PAYLOAD_MAX,
+    SENSOR_FRAME_LEN, SERVO_CHANNELS,
 };
 use heli_sensors::gx1::{self, Gx1Message0C, TickPeriod};
 
@@ -22,6 +23,7 @@ use heli_sensors::ubx::{self, UbxMessage};
 
 use crate::framer::{RxCounters, RxCountersSnapshot};
 use crate::handoff::{DoubleBuffer, Message};
+use crate::radio::Radio;
 
 /// IMU message buffer: the 31-byte 0x0C reply (and 7-byte command replies).
 pub const IMU_BUF: usize = 32;
@@ -115,6 +117,11 @@ pub struct Config {
     pub servo_neutral_us: [u16; SERVO_CHANNELS],
     /// Reported in the mux slot: major << 8 | minor.
     pub firmware_version: u16,
+    /// MAVLink system id of the MCU's own heartbeat: the daemon's (`[telemetry] system_id`), so the
+    /// ground sees one vehicle whoever speaks.
+    pub radio_system_id: u8,
+    /// MAVLink component id of the MCU's own heartbeat: the daemon's (`[telemetry] component_id`).
+    pub radio_component_id: u8,
 }
 
 impl Default for Config {
@@ -135,6 +142,8 @@ impl Default for Config {
             servo_max_us: [2000; SERVO_CHANNELS],
             servo_neutral_us: [0; SERVO_CHANNELS],
             firmware_version: 0x0001,
+            radio_system_id: 1,
+            radio_component_id: 1,
         }
     }
 }
@@ -259,8 +268,12 @@ pub struct Mcu {
     switches_seen: u32,
     pwm: [Option<Sample<u16>>; PWM_CHANNELS],
     pilot_last_valid_us: [Option<u16>; SERVO_CHANNELS],
-    // Command link
-    commands: StreamDecoder<CommandFrame>,
+    // Command link: commands and DOWNLINK frames
+    commands: LinkDecoder<CommandFrame>,
+    /// When a valid command or DOWNLINK frame last arrived: the daemon is silent past
+    /// [`Config::command_timeout_us`] (the failsafe's timeout) and the MCU then heartbeats itself.
+    last_link_us: Option<u32>,
+    radio: Radio,
     sent: SentFrames,
     last_command: Option<(CommandFrame, u32)>,
 }
@@ -298,7 +311,9 @@ impl Mcu {
             switches_seen: 0,
             pwm: [None; PWM_CHANNELS],
             pilot_last_valid_us: [None; SERVO_CHANNELS],
-            commands: StreamDecoder::new(),
+            commands: LinkDecoder::new(DOWNLINK_SYNC),
+            last_link_us: None,
+            radio: Radio::new(),
             sent: SentFrames::new(),
             last_command: None,
         }
@@ -345,6 +360,13 @@ impl Mcu {
         self.last_command
     }
 
+    /// The radio relay: its counters, its transmit ring for the radio UART
+    /// ([`Radio::take_tx`]), its receive ring ([`Radio::on_rx_bytes`]) and the UPLINK frame to send
+    /// after each sensor frame ([`Radio::uplink_frame`]).
+    pub fn radio(&mut self) -> &mut Radio {
+        &mut self.radio
+    }
+
     /// The board could not start sending a frame because the previous one was still going out.
     pub fn note_frame_not_sent(&mut self) {
         self.health.frames_not_sent = self.health.frames_not_sent.wrapping_add(1);
@@ -356,6 +378,15 @@ impl Mcu {
     pub fn service(&mut self, ch: &Channels, now_us: u32) -> Option<[u8; SENSOR_FRAME_LEN]> {
         self.take_inputs(ch, now_us);
         self.mode = self.decide_mode(now_us);
+        let silent = self
+            .last_link_us
+            .is_none_or(|t| now_us.wrapping_sub(t) > self.config.command_timeout_us);
+        self.radio.heartbeat(
+            silent,
+            now_us,
+            (self.config.radio_system_id, self.config.radio_component_id),
+            self.switches_reported == 0,
+        );
         let imu = ch
             .imu
             .latest()
@@ -521,6 +552,7 @@ impl Mcu {
         };
         self.sent.note(self.seq, t_imu_us);
         self.seq = self.seq.wrapping_add(1);
+        self.radio.sensor_frame_built();
         frame.encode()
     }
 
@@ -668,15 +700,28 @@ impl Mcu {
         let max_age_us = self.config.command_max_age_us;
         let mut rejected = 0u32;
         let mut accepted = None;
-        for event in self.commands.feed(bytes) {
-            match event {
-                Ok(cmd) if self.sent.fresh(&cmd, now_us, max_age_us) => accepted = Some(cmd),
-                Ok(_) | Err(_) => rejected += 1,
+        let mut heard = false;
+        let (sent, radio) = (&self.sent, &mut self.radio);
+        self.commands.feed(bytes, |event| match event {
+            LinkEvent::Frame(cmd) if sent.fresh(&cmd, now_us, max_age_us) => accepted = Some(cmd),
+            LinkEvent::Frame(_) | LinkEvent::FrameError(_) => rejected += 1,
+            LinkEvent::Radio(frame) => {
+                heard = true;
+                let mut payload = [0u8; RADIO_PAYLOAD_MAX];
+                match frame.unstuff(&mut payload) {
+                    Ok(n) => radio.relay_down(payload.get(..n).unwrap_or(&[])),
+                    Err(_) => radio.note_downlink_error(),
+                }
             }
-        }
+            LinkEvent::RadioError(_) => radio.note_downlink_error(),
+        });
         self.health.commands_rejected = self.health.commands_rejected.wrapping_add(rejected);
         if let Some(cmd) = accepted {
             self.last_command = Some((cmd, now_us));
+            heard = true;
+        }
+        if heard {
+            self.last_link_us = Some(now_us);
         }
     }
 

@@ -527,3 +527,301 @@ fn no_pulse_until_a_channel_has_had_a_signal() {
     let out = rig.mcu.servo_outputs(rig.ch, 1_000);
     assert_eq!(out.widths_us, [0, 0, 1300, 0, 0]);
 }
+
+// ---- The radio relay (issue 14) ----
+
+use crate::radio::{self, RADIO_RX_RING, RADIO_TX_RING};
+use heli_protocol::{
+    LinkDecoder, LinkEvent, RadioFrame, DOWNLINK_SYNC, RADIO_FRAME_MAX, RADIO_PAYLOAD_MAX,
+    UPLINK_SYNC,
+};
+
+/// DOWNLINK frames carrying `bytes`, as the daemon writes them.
+fn downlink(mut bytes: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    while !bytes.is_empty() {
+        let mut f = RadioFrame::new();
+        let n = f.stuff(bytes);
+        bytes = &bytes[n..];
+        let mut buf = [0u8; RADIO_FRAME_MAX];
+        let len = f.encode(DOWNLINK_SYNC, &mut buf);
+        out.extend_from_slice(&buf[..len]);
+    }
+    out
+}
+
+fn drain_tx(rig: &mut Rig) -> Vec<u8> {
+    let mut out = Vec::new();
+    let mut buf = [0u8; 64];
+    loop {
+        let n = rig.mcu.radio().take_tx(&mut buf);
+        if n == 0 {
+            return out;
+        }
+        out.extend_from_slice(&buf[..n]);
+    }
+}
+
+/// MAVLink messages parsed (by the `mavlink` crate) out of radio bytes.
+fn mavlink_messages(
+    bytes: &[u8],
+) -> Vec<(mavlink::MavHeader, mavlink::dialects::common::MavMessage)> {
+    let mut reader = mavlink::MavlinkReader::new(bytes);
+    let mut out = Vec::new();
+    while let Ok(m) =
+        reader.read_message::<mavlink::dialects::common::MavMessage>(mavlink::MavlinkVersion::V2)
+    {
+        out.push(m);
+    }
+    out
+}
+
+#[test]
+fn mcrf4xx_check_value_is_the_catalogued_one() {
+    let crc = b"123456789"
+        .iter()
+        .fold(0xFFFF, |c, &b| radio::crc_accumulate(c, b));
+    assert_eq!(crc, 0x6F91, "CRC-16/MCRF4XX check value");
+}
+
+#[test]
+fn the_mcus_heartbeat_is_the_mavlink_crates_heartbeat_byte_for_byte() {
+    use mavlink::dialects::common::{
+        MavAutopilot, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
+    };
+    for (sys, comp, seq, in_air) in [
+        (1u8, 1u8, 0u8, false),
+        (42, 190, 255, true),
+        (7, 1, 9, true),
+    ] {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED;
+        if in_air {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        let msg = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 2,
+            mavtype: MavType::MAV_TYPE_HELICOPTER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+            base_mode: base,
+            system_status: MavState::MAV_STATE_CRITICAL,
+            mavlink_version: 3,
+        });
+        let header = mavlink::MavHeader {
+            system_id: u32::from(sys),
+            component_id: comp,
+            sequence: seq,
+        };
+        let mut expected = Vec::new();
+        mavlink::write_v2_msg(&mut expected, header, &msg).expect("encodes");
+        let ours = radio::encode_heartbeat(sys, comp, seq, in_air);
+        assert_eq!(
+            ours.as_slice(),
+            expected.as_slice(),
+            "sys {sys} comp {comp} seq {seq}"
+        );
+        let parsed = mavlink_messages(&ours);
+        assert_eq!(parsed.len(), 1);
+        assert_eq!(parsed[0].1, msg);
+    }
+}
+
+#[test]
+fn downlink_bytes_reach_the_radio_verbatim_beside_commands() {
+    let mut rig = Rig::new();
+    let f = rig.imu(10_000).expect("frame");
+    let boot = drain_tx(&mut rig);
+    assert_eq!(
+        mavlink_messages(&boot).len(),
+        1,
+        "the MCU's own heartbeat: silent since boot"
+    );
+    // Every byte value, the reserved ones included, in frames around a command.
+    let ground: Vec<u8> = (0..=255u8).chain(0..=255u8).collect();
+    let (a, b) = (downlink(&ground[..170]), downlink(&ground[170..]));
+    let cmd = CommandFrame {
+        seq: f.seq,
+        frame_time_us: f.imu_mcu_time_us,
+        mode: Mode::Autonomous,
+        servo_us: [1500; 5],
+    };
+    let mut stream = a;
+    stream.extend_from_slice(&cmd.encode());
+    stream.extend_from_slice(&b);
+    // Split anywhere, as a UART hands bytes to the main loop.
+    for chunk in stream.chunks(7) {
+        rig.mcu.on_link_bytes(chunk, 20_000);
+    }
+    assert_eq!(rig.mcu.last_command().map(|c| c.0), Some(cmd));
+    assert_eq!(rig.mcu.health().commands_rejected, 0);
+    assert_eq!(drain_tx(&mut rig), ground);
+    let s = rig.mcu.radio().stats();
+    assert_eq!(
+        (s.downlink_bytes, s.tx_dropped, s.downlink_errors),
+        (512, 0, 0)
+    );
+}
+
+#[test]
+fn a_full_radio_ring_drops_and_counts_and_a_corrupt_downlink_is_no_rejected_command() {
+    let mut rig = Rig::new();
+    let ground = std::vec![0x41u8; RADIO_TX_RING + 100];
+    rig.mcu.on_link_bytes(&downlink(&ground), 1_000);
+    let s = rig.mcu.radio().stats();
+    assert_eq!(s.downlink_bytes as usize, RADIO_TX_RING);
+    assert_eq!(s.tx_dropped, 100);
+    // A corrupted DOWNLINK frame is the ground link's loss only.
+    let mut bad = downlink(b"hello");
+    bad[6] ^= 0x01;
+    rig.mcu.on_link_bytes(&bad, 2_000);
+    assert_eq!(rig.mcu.radio().stats().downlink_errors, 1);
+    assert_eq!(rig.mcu.health().commands_rejected, 0);
+}
+
+/// A radio receiving more garbage than 57600 baud can deliver: each sensor frame is followed by at
+/// most one UPLINK frame, which carries the radio's bytes in order; the ring's overflow is dropped
+/// and counted.
+#[test]
+fn radio_bytes_go_up_one_frame_per_sensor_frame_in_order() {
+    let mut noisy = Rig::new();
+    let mut decoder = LinkDecoder::<SensorFrame>::new(UPLINK_SYNC);
+    let mut got = Vec::new();
+    let mut sent = Vec::new();
+    let mut x = 0x1234_5678u32;
+    for k in 0..60u32 {
+        let t = 10_000 + k * 13_333;
+        // 100 bytes of garbage per period (more than 57600 baud delivers), the reserved ones too.
+        let garbage: Vec<u8> = (0..100)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                if x.is_multiple_of(5) {
+                    0xA5
+                } else {
+                    (x >> 8) as u8
+                }
+            })
+            .collect();
+        noisy.mcu.radio().on_rx_bytes(&garbage);
+        sent.extend_from_slice(&garbage);
+        assert!(noisy.imu(t).is_some());
+        let mut up = [0u8; RADIO_FRAME_MAX];
+        let n = noisy.mcu.radio().uplink_frame(&mut up);
+        assert!(n <= RADIO_FRAME_MAX);
+        assert_eq!(
+            noisy.mcu.radio().uplink_frame(&mut up),
+            0,
+            "one per sensor frame"
+        );
+        decoder.feed(&up[..n], |e| {
+            if let LinkEvent::Radio(r) = e {
+                let mut out = [0u8; RADIO_PAYLOAD_MAX];
+                let m = r.unstuff(&mut out).expect("unstuffs");
+                got.extend_from_slice(&out[..m]);
+            } else {
+                panic!("unexpected {e:?}");
+            }
+        });
+    }
+    let s = noisy.mcu.radio().stats();
+    assert!(s.rx_dropped > 0, "100 B per period overflow the bound");
+    assert_eq!(s.rx_bytes + s.rx_dropped, sent.len() as u32);
+    assert!(
+        got.len() >= 60 * 32,
+        "at least 32 bytes a period even all escaped: {}",
+        got.len()
+    );
+    // What came up is a prefix-preserving subsequence: the kept bytes in their order.
+    let mut it = sent.iter();
+    assert!(got.iter().all(|g| it.any(|s| s == g)));
+    const { assert!(RADIO_RX_RING >= 2 * RADIO_PAYLOAD_MAX) };
+}
+
+#[test]
+fn garbage_on_the_radio_changes_no_sensor_frame() {
+    let mut quiet = Rig::new();
+    let mut noisy = Rig::new();
+    for k in 0..40u32 {
+        let t = 10_000 + k * 13_333;
+        noisy
+            .mcu
+            .radio()
+            .on_rx_bytes(&[0xA5, 0x5A, 0x01, 0xC3, 0x3C, 0x02, 0x7D, 0xFF]);
+        let a = quiet.imu(t).expect("frame");
+        let b = noisy.imu(t).expect("frame");
+        assert_eq!(a, b, "period {k}");
+        let mut up = [0u8; RADIO_FRAME_MAX];
+        assert!(noisy.mcu.radio().uplink_frame(&mut up) > 0);
+        assert_eq!(quiet.mcu.health(), noisy.mcu.health());
+    }
+}
+
+#[test]
+fn the_mcu_heartbeats_at_1_hz_only_while_the_daemon_is_silent() {
+    let mut rig = Rig::new();
+    // From boot the daemon is silent: heartbeats at once, then every second.
+    let mut t = 10_000u32;
+    let mut beats = Vec::new();
+    while t < 3_000_000 {
+        rig.imu(t);
+        let bytes = drain_tx(&mut rig);
+        for (h, m) in mavlink_messages(&bytes) {
+            beats.push((t, h, m));
+        }
+        t += 13_333;
+    }
+    assert_eq!(beats.len(), 3, "0, 1, 2 s");
+    for (k, (_, h, m)) in beats.iter().enumerate() {
+        assert_eq!((h.system_id, h.component_id, h.sequence), (1, 1, k as u8));
+        let mavlink::dialects::common::MavMessage::HEARTBEAT(hb) = m else {
+            panic!("{m:?}")
+        };
+        assert_eq!(hb.custom_mode, 2);
+        assert_eq!(
+            hb.mavtype,
+            mavlink::dialects::common::MavType::MAV_TYPE_HELICOPTER
+        );
+        assert_eq!(
+            hb.system_status,
+            mavlink::dialects::common::MavState::MAV_STATE_CRITICAL
+        );
+    }
+    let gap = beats[1].0 - beats[0].0;
+    assert!((1_000_000..1_000_000 + 13_334).contains(&gap), "{gap}");
+    // The daemon answers every frame with a command and some MAVLink: the MCU keeps quiet and
+    // relays the daemon's bytes only.
+    let daemon_hb = [
+        0xFDu8, 9, 0, 0, 0, 1, 1, 0, 0, 0, 0, 0, 0, 0, 4, 0, 0, 3, 3, 0x11, 0x22,
+    ];
+    let end = t + 3_000_000;
+    while t < end {
+        let f = rig.imu(t).expect("frame");
+        rig.command(&f, Mode::Autonomous, [1500; 5], t + 9_000);
+        rig.mcu.on_link_bytes(&downlink(&daemon_hb), t + 9_100);
+        let bytes = drain_tx(&mut rig);
+        assert_eq!(bytes, daemon_hb, "only the daemon's bytes at {t}");
+        t += 13_333;
+    }
+    assert_eq!(rig.mcu.radio().stats().heartbeats, 3);
+    // The daemon dies: after the failsafe's 40 ms the MCU heartbeats again, at 1 Hz.
+    let died = t;
+    let mut first = None;
+    let mut count = 0;
+    while t < died + 2_500_000 {
+        rig.imu(t);
+        if !mavlink_messages(&drain_tx(&mut rig)).is_empty() {
+            first.get_or_insert(t);
+            count += 1;
+        }
+        t += 13_333;
+    }
+    let first = first.expect("heartbeat after the kill");
+    assert!(
+        first - died <= 40_000 + 2 * 13_333 + 8_100,
+        "{} µs",
+        first - died
+    );
+    assert_eq!(count, 3, "at once, 1 s and 2 s after");
+    assert_eq!(rig.mcu.mode(), Mode::Failsafe);
+}
