@@ -23,7 +23,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use heli_capture::{CaptureWriter, LineSettings, Source};
-use heli_protocol::{SensorFrame, StreamDecoder, SENSOR_FRAME_LEN};
+use heli_protocol::{LinkDecoder, LinkEvent, SensorFrame, SENSOR_FRAME_LEN, UPLINK_SYNC};
 
 use crate::measure::MeasureStats;
 use crate::navloop::{estimate_csv_header, estimate_csv_row, NavLoop};
@@ -178,7 +178,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             log::warn!("cannot handle signal {signal}: {e}");
         }
     }
-    let mut decoder = StreamDecoder::<SensorFrame>::new();
+    // Sensor frames and, beside them, the radio's UPLINK frames (docs/protocol.md).
+    let mut decoder = LinkDecoder::<SensorFrame>::new(UPLINK_SYNC);
     let mut summary = RunSummary::default();
     let start = Instant::now();
     let deadline = opts
@@ -237,7 +238,21 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         if let Some(r) = recorder.as_mut() {
             let _ = r.write(now_ns, Source::LinkToBoard, chunk);
         }
-        let frames: Vec<SensorFrame> = decoder.feed(chunk).filter_map(Result::ok).collect();
+        let mut frames: Vec<SensorFrame> = Vec::new();
+        let mut uplink: Vec<u8> = Vec::new();
+        decoder.feed(chunk, |event| match event {
+            LinkEvent::Frame(f) => frames.push(f),
+            LinkEvent::Radio(r) => {
+                let mut bytes = [0u8; heli_protocol::RADIO_PAYLOAD_MAX];
+                if let Ok(n) = r.unstuff(&mut bytes) {
+                    uplink.extend_from_slice(bytes.get(..n).unwrap_or(&[]));
+                }
+            }
+            LinkEvent::FrameError(_) | LinkEvent::RadioError(_) => {}
+        });
+        if let Some(g) = ground.as_mut() {
+            g.on_uplink(&uplink);
+        }
         let count = frames.len();
         for (k, frame) in frames.into_iter().enumerate() {
             let t0 = Instant::now();
@@ -274,6 +289,14 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     &outcome,
                     u64::from(decoder.stats().crc_errors),
                 );
+                // The radio's share of the stream, after the command (never before it).
+                let down = g.downlink_frames();
+                if !down.is_empty() && p.write_all(&down).is_ok() {
+                    if let Some(r) = recorder.as_mut() {
+                        let _ =
+                            r.write(start.elapsed().as_nanos() as u64, Source::LinkToMcu, &down);
+                    }
+                }
             }
             if let (Some(out), Some(path)) = (estimate.as_mut(), opts.estimate.as_ref()) {
                 writeln!(out, "{}", estimate_csv_row(&nav, &outcome))

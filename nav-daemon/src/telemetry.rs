@@ -7,6 +7,7 @@
 //! station's change goes through the loader's rules and the controller's design before it is
 //! taken (`heli_telemetry::Vehicle`). `docs/ground-station.md` has the message table.
 
+use std::collections::VecDeque;
 use std::io;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 
@@ -28,6 +29,20 @@ pub const GPS_LOST_S: f64 = 4.0;
 /// Datagrams taken from the ground per frame at most: a flood costs the ground link, not the loop.
 pub const MAX_DATAGRAMS_PER_FRAME: usize = 8;
 
+/// The MCU's radio UART's speed, baud (docs/firmware.md, "Radio"): the downlink is paced to it, so
+/// the MCU's transmit ring does not overflow.
+pub const RADIO_BAUD: u32 = 57_600;
+/// DOWNLINK frames written after one sensor frame at most: two 70-byte frames and the 21-byte
+/// command keep the link to the MCU ≥ 30 % free at 230400 baud (docs/protocol.md, "Radio frames").
+pub const DOWNLINK_FRAMES_PER_FRAME: usize = 2;
+/// MAVLink bytes waiting to go down the radio at most (1 s of the radio); more is dropped and
+/// counted, oldest kept (a message is never cut: the whole newest one is refused).
+pub const RADIO_TX_KEEP: usize = 5_760;
+/// Radio bytes kept while a MAVLink message is reassembled (one is at most 280 bytes).
+pub const RADIO_RX_KEEP: usize = 1_024;
+/// MAVLink messages from the radio handled per frame at most: a flood costs the ground link only.
+pub const MAX_RADIO_MESSAGES_PER_FRAME: usize = 16;
+
 /// What the ground link counted.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct GroundStats {
@@ -42,6 +57,14 @@ pub struct GroundStats {
     /// Datagrams ignored because they came from another address than the ground station's
     /// (`udpout`: only HOST:PORT is heard).
     pub foreign: u64,
+    /// Radio bytes received in UPLINK frames.
+    pub radio_in: u64,
+    /// Radio bytes that were no MAVLink 2 message (garbage, cut or corrupted messages).
+    pub radio_garbage: u64,
+    /// MAVLink bytes sent down in DOWNLINK frames.
+    pub radio_out: u64,
+    /// MAVLink bytes not sent down the radio (more than [`RADIO_TX_KEEP`] waiting).
+    pub radio_dropped: u64,
 }
 
 impl std::fmt::Display for GroundStats {
@@ -59,8 +82,27 @@ impl std::fmt::Display for GroundStats {
             self.telemetry.params_set,
             self.telemetry.refused,
             self.telemetry.setpoints
-        )
+        )?;
+        if self.radio_in + self.radio_out > 0 {
+            write!(
+                f,
+                "; radio {} bytes down, {} dropped, {} bytes up, {} garbage",
+                self.radio_out, self.radio_dropped, self.radio_in, self.radio_garbage
+            )?;
+        }
+        Ok(())
     }
+}
+
+/// The stream's second transport: the MCU's telemetry radio, through the serial link.
+#[derive(Debug, Default)]
+struct RadioPath {
+    /// Radio bytes not yet a whole message.
+    rx: Vec<u8>,
+    /// MAVLink bytes waiting for DOWNLINK frames.
+    tx: VecDeque<u8>,
+    /// Bytes the radio may still take (its baud's share of each frame period, at most 4 periods).
+    credit: f64,
 }
 
 /// What the snapshot needs from earlier frames.
@@ -92,6 +134,8 @@ pub struct GroundLink {
     /// a thread of its own: a slow disk never holds the loop).
     save: Option<std::path::PathBuf>,
     saving: Option<std::sync::mpsc::Receiver<Result<std::path::PathBuf, String>>>,
+    /// `[telemetry] radio = true`: the same stream over the MCU's radio too.
+    radio: Option<RadioPath>,
 }
 
 /// The controller retuned through the loop's autopilot.
@@ -140,7 +184,95 @@ impl GroundLink {
             stats: GroundStats::default(),
             save: None,
             saving: None,
+            radio: None,
         })
+    }
+
+    /// Sends the stream over the MCU's radio as well ([`Self::on_uplink`],
+    /// [`Self::downlink_frames`]).
+    pub fn with_radio(mut self, radio: bool) -> Self {
+        self.radio = radio.then(RadioPath::default);
+        self
+    }
+
+    /// Radio bytes the MCU sent up (UPLINK payloads, unstuffed), in order. Kept for the next
+    /// [`Self::on_frame`], at most [`RADIO_RX_KEEP`] (older bytes are dropped as garbage).
+    pub fn on_uplink(&mut self, bytes: &[u8]) {
+        let Some(r) = self.radio.as_mut() else { return };
+        self.stats.radio_in += bytes.len() as u64;
+        r.rx.extend_from_slice(bytes);
+        if r.rx.len() > RADIO_RX_KEEP {
+            let excess = r.rx.len() - RADIO_RX_KEEP;
+            r.rx.drain(..excess);
+            self.stats.radio_garbage += excess as u64;
+        }
+    }
+
+    /// The DOWNLINK frames to write after this frame's command: at most
+    /// [`DOWNLINK_FRAMES_PER_FRAME`], paced to the radio's [`RADIO_BAUD`]. Empty without the radio.
+    pub fn downlink_frames(&mut self) -> Vec<u8> {
+        let mut out = Vec::new();
+        let Some(r) = self.radio.as_mut() else {
+            return out;
+        };
+        // 10 bits a byte at 8N1; one call per sensor frame, 75 Hz.
+        let per_frame = f64::from(RADIO_BAUD) / 10.0 / 75.0;
+        r.credit = (r.credit + per_frame).min(4.0 * per_frame);
+        for _ in 0..DOWNLINK_FRAMES_PER_FRAME {
+            if r.tx.is_empty() || r.credit < 1.0 {
+                break;
+            }
+            let mut frame = heli_protocol::RadioFrame::new();
+            let (a, b) = r.tx.as_slices();
+            let room = (r.credit as usize).min(heli_protocol::RADIO_PAYLOAD_MAX);
+            let take_a = frame.stuff(a.get(..room.min(a.len())).unwrap_or(&[]));
+            let left = room.saturating_sub(frame.payload().len());
+            let take_b = if take_a == a.len() {
+                frame.stuff(b.get(..left.min(b.len())).unwrap_or(&[]))
+            } else {
+                0
+            };
+            let taken = take_a + take_b;
+            if taken == 0 {
+                break;
+            }
+            r.tx.drain(..taken);
+            r.credit -= frame.payload().len() as f64;
+            self.stats.radio_out += taken as u64;
+            let mut buf = [0u8; heli_protocol::RADIO_FRAME_MAX];
+            let n = frame.encode(heli_protocol::DOWNLINK_SYNC, &mut buf);
+            out.extend_from_slice(buf.get(..n).unwrap_or(&[]));
+        }
+        out
+    }
+
+    /// Whole MAVLink 2 messages out of the radio's bytes, each handed to the telemetry like a
+    /// datagram; bytes before a message's start, and a candidate that does not parse (its first
+    /// byte only: a message may start inside it), are garbage.
+    fn radio_receive(&mut self, snap: &Snapshot, nav: &mut NavLoop) {
+        let Some(r) = self.radio.as_mut() else { return };
+        for _ in 0..MAX_RADIO_MESSAGES_PER_FRAME {
+            let start = r.rx.iter().position(|&b| b == 0xFD).unwrap_or(r.rx.len());
+            self.stats.radio_garbage += start as u64;
+            r.rx.drain(..start);
+            let (Some(&len), Some(&incompat)) = (r.rx.get(1), r.rx.get(2)) else {
+                break;
+            };
+            // MAVLink 2: 10 header bytes, the payload, the CRC, and 13 signature bytes if signed.
+            let total = 12 + usize::from(len) + if incompat & 1 != 0 { 13 } else { 0 };
+            let Some(message) = r.rx.get(..total) else {
+                break;
+            };
+            let before = self.telemetry.stats().received;
+            self.telemetry
+                .receive(message, snap, &mut Retune { nav: &mut *nav });
+            if self.telemetry.stats().received > before {
+                r.rx.drain(..total);
+            } else {
+                self.stats.radio_garbage += 1;
+                r.rx.drain(..1);
+            }
+        }
     }
 
     /// Lets the ground write the parameters to `path` (MAV_CMD_PREFLIGHT_STORAGE): the whole
@@ -234,7 +366,27 @@ impl GroundLink {
                 Err(_) => break,
             }
         }
+        self.radio_receive(&snap, nav);
         self.store();
+        if let Some(r) = self.radio.as_mut() {
+            // The same stream down the radio; a message that does not fit whole is dropped.
+            let stats = &mut self.stats;
+            self.telemetry.tick(&snap, &mut |bytes| {
+                if r.tx.len() + bytes.len() <= RADIO_TX_KEEP {
+                    r.tx.extend(bytes.iter().copied());
+                } else {
+                    stats.radio_dropped += bytes.len() as u64;
+                }
+                if let Some(peer) = self.peer {
+                    match self.socket.send_to(bytes, peer) {
+                        Ok(_) => stats.sent += 1,
+                        Err(e) if e.kind() == io::ErrorKind::WouldBlock => stats.would_block += 1,
+                        Err(_) => stats.send_errors += 1,
+                    }
+                }
+            });
+            return;
+        }
         let Some(peer) = self.peer else {
             // udpin with nobody heard yet: the schedule still runs, the messages go nowhere.
             self.telemetry.tick(&snap, &mut |_| {});
@@ -403,14 +555,20 @@ pub fn open_for_run(
     }
     .map_err(|e| e.to_string())?;
     let t = &tunable.config.telemetry;
-    let endpoint = match (mavlink, t.enable) {
+    let endpoint = match (mavlink, t.enable || t.radio) {
         (Some(e), _) => e.clone(),
         (None, true) => t.endpoint.clone(),
         (None, false) => return Ok(None),
     };
+    let radio = t.radio;
     let link = GroundLink::open(&endpoint, tunable)
         .map_err(|e| format!("--mavlink {endpoint}: {e}"))?
-        .with_save(save.map(std::path::Path::to_path_buf));
-    log::info!("MAVLink 2 ground link {endpoint}");
+        .with_save(save.map(std::path::Path::to_path_buf))
+        .with_radio(radio);
+    if radio {
+        log::info!("MAVLink 2 ground link {endpoint} and the MCU's radio");
+    } else {
+        log::info!("MAVLink 2 ground link {endpoint}");
+    }
     Ok(Some(link))
 }

@@ -256,6 +256,7 @@ pub(crate) struct RawTelemetry {
     pub enable: Leaf,
     pub system_id: Leaf,
     pub component_id: Leaf,
+    pub radio: Leaf,
     pub endpoint: Leaf,
     pub signing: Leaf,
     pub rates_hz: Option<RawRates>,

@@ -98,6 +98,10 @@ pub struct TelemetryConfig {
     pub signing: bool,
     /// Each stream's rate, Hz, in [`TELEMETRY_STREAMS`] order; 0 turns a stream off.
     pub rates_hz: [f64; 12],
+    /// The same stream also over the MCU's telemetry radio: DOWNLINK frames on the serial link,
+    /// the radio's bytes back in UPLINK frames (`docs/protocol.md`, "Radio frames"); `nav-daemon
+    /// run` only (the link is its). Off by default.
+    pub radio: bool,
 }
 
 impl Default for TelemetryConfig {
@@ -114,6 +118,7 @@ impl Default for TelemetryConfig {
             },
             signing: false,
             rates_hz,
+            radio: false,
         }
     }
 }
@@ -157,6 +162,9 @@ pub(crate) fn telemetry(
     };
     if let Some(v) = &t.enable {
         out.enable = boolean("telemetry.enable", v)?;
+    }
+    if let Some(v) = &t.radio {
+        out.radio = boolean("telemetry.radio", v)?;
     }
     if let Some(v) = &t.system_id {
         out.system_id =

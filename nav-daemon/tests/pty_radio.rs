@@ -1,0 +1,322 @@
+//! Issue 14, the radio path end to end: `nav-daemon run` on a pseudo-terminal with
+//! `[telemetry] radio = true`, the real firmware core as the MCU (as in `pty_stall.rs`), and a
+//! MAVLink 2 ground station (the `mavlink` crate) on the core's radio UART, its bytes taken from
+//! the core's radio transmit ring and its own bytes put into the core's radio receive ring.
+//!
+//! It checks that the ground sees the daemon's stream through the MCU (heartbeat and attitude),
+//! that a command the ground sends up is answered (COMMAND_ACK), that garbage on the radio uplink
+//! (sensor- and command-frame lookalikes included) is counted by the daemon and changes nothing
+//! of the flight's link (no sensor frame lost, commands still applied every frame, none
+//! rejected), and that after the daemon is stopped the ground keeps seeing a heartbeat: the
+//! MCU's own, failsafe, at 1 Hz.
+
+#![cfg(unix)]
+
+mod common;
+
+use std::io::{Read, Write};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use firmware_mcu::handoff::Producer;
+use firmware_mcu::mcu::{Channels, Config, Mcu, IMU_BUF};
+use heli_protocol::{SensorFrame, StreamDecoder, RADIO_FRAME_MAX};
+use heli_sensors::gx1::Gx1Message0C;
+use mavlink::dialects::common::{self as m, MavMessage};
+use serialport::{SerialPort, TTYPort};
+
+const SAMPLE: &[u8] = include_bytes!("../../tests/data/sample-link.bin");
+const PERIOD_US: u64 = 13_333;
+
+/// The ground station's parser: MAVLink 2 messages out of a byte stream split anywhere.
+#[derive(Default)]
+struct Ground {
+    buf: Vec<u8>,
+    seen: Vec<(u64, mavlink::MavHeader, MavMessage)>,
+}
+
+impl Ground {
+    fn feed(&mut self, bytes: &[u8], at_us: u64) {
+        self.buf.extend_from_slice(bytes);
+        loop {
+            let Some(start) = self.buf.iter().position(|&b| b == 0xFD) else {
+                self.buf.clear();
+                return;
+            };
+            self.buf.drain(..start);
+            if self.buf.len() < 3 {
+                return;
+            }
+            let total = 12 + usize::from(self.buf[1]) + if self.buf[2] & 1 != 0 { 13 } else { 0 };
+            if self.buf.len() < total {
+                return;
+            }
+            let mut r = mavlink::MavlinkReader::new(&self.buf[..total]);
+            match r.read_message::<MavMessage>(mavlink::MavlinkVersion::V2) {
+                Ok((h, msg)) => {
+                    self.seen.push((at_us, h, msg));
+                    self.buf.drain(..total);
+                }
+                Err(_) => {
+                    self.buf.drain(..1);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
+    let imu: Vec<Gx1Message0C> = StreamDecoder::<SensorFrame>::new()
+        .feed(SAMPLE)
+        .filter_map(Result::ok)
+        .map(|f| Gx1Message0C::decode(&f.imu_message).expect("an IMU message"))
+        .collect();
+    let ch: &'static Channels = Box::leak(Box::new(Channels::new()));
+    let mut imu_producer: Producer<'static, IMU_BUF> = ch.imu.producer().expect("imu producer");
+    let mut mcu = Mcu::new(Config::default());
+
+    // UDP goes to a port of ours, so that no other ground station hears this test.
+    let sink = std::net::UdpSocket::bind("127.0.0.1:0").expect("a UDP port");
+    let dir = std::env::temp_dir().join(format!("pty_radio_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let overlay = dir.join("radio.toml");
+    std::fs::write(
+        &overlay,
+        format!(
+            "[telemetry]\nenable = true\nradio = true\nendpoint = \"udpout:127.0.0.1:{}\"\n",
+            sink.local_addr().expect("addr").port()
+        ),
+    )
+    .expect("overlay");
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/paper-heli.toml");
+
+    let (mut master, slave) = TTYPort::pair().expect("a pty pair");
+    master
+        .set_timeout(Duration::from_millis(1))
+        .expect("timeout");
+    let slave_path = slave.name().expect("pty name");
+    let mut daemon = Command::new(env!("CARGO_BIN_EXE_nav-daemon"))
+        .args(["run", "--port", &slave_path, "--baud", "230400"])
+        .args(["--config", shipped, "--config"])
+        .arg(&overlay)
+        .args(["--duration-s", "30"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("nav-daemon starts");
+    let pid = libc::pid_t::try_from(daemon.id()).expect("a pid");
+    std::thread::sleep(Duration::from_millis(500));
+
+    // 0-2 s quiet, 2-4 s garbage on the radio, 4.5 s the daemon stopped, 7.5 s the end.
+    let (garbage_from, garbage_to) = (2_000_000u64, 4_000_000u64);
+    let (ask_at, stop_at, end_at) = (1_000_000u64, 4_500_000u64, 7_500_000u64);
+    let start = Instant::now();
+    let us = |t: Instant| t.duration_since(start).as_micros() as u64;
+    let mut ground = Ground::default();
+    let (mut next_frame_us, mut k) = (0u64, 0usize);
+    let (mut frames_sent, mut bytes_refused, mut garbage_sent) = (0u64, 0u64, 0u64);
+    let mut frames_before_stop = 0u64;
+    let mut applied: Vec<u64> = Vec::new();
+    let mut frame_times: Vec<u64> = Vec::new();
+    let (mut asked, mut stopped) = (false, false);
+    let mut x = 0x9E37_79B9u32;
+    let mut buf = [0u8; 512];
+    while us(Instant::now()) < end_at {
+        let now_us = us(Instant::now());
+        if !asked && now_us >= ask_at {
+            asked = true;
+            let req = MavMessage::COMMAND_LONG(m::COMMAND_LONG_DATA {
+                command: m::MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                param1: 148.0, // AUTOPILOT_VERSION
+                target_system: 1,
+                target_component: 1,
+                ..m::COMMAND_LONG_DATA::DEFAULT
+            });
+            let h = mavlink::MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 0,
+            };
+            let mut bytes = Vec::new();
+            mavlink::write_v2_msg(&mut bytes, h, &req).expect("encodes");
+            mcu.radio().on_rx_bytes(&bytes);
+        }
+        if !stopped && now_us >= stop_at {
+            stopped = true;
+            // SAFETY: signalling the child this test spawned and still owns.
+            assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
+        }
+        if now_us >= next_frame_us {
+            next_frame_us += PERIOD_US;
+            let t_mcu = now_us as u32;
+            let mut msg = imu[k % imu.len()];
+            k += 1;
+            msg.timer_ticks = (now_us * 10 / 65_536) as u16;
+            for (i, b) in msg.encode().iter().enumerate() {
+                imu_producer.write(i, *b);
+            }
+            imu_producer.publish(31, t_mcu);
+            if (garbage_from..garbage_to).contains(&now_us) {
+                // 60 bytes a period (a 57600-baud radio's 77 at most), frame lookalikes included.
+                let mut g: Vec<u8> = (0..44)
+                    .map(|_| {
+                        x ^= x << 13;
+                        x ^= x >> 17;
+                        x ^= x << 5;
+                        x as u8
+                    })
+                    .collect();
+                g.extend_from_slice(&[0xA5, 0x5A, 0x01, 0x00, 0xC3, 0x3C, 0x02, 0x00]);
+                g.extend_from_slice(&[0xFD, 0x09, 0x00, 0x00, 0x00, 0x01, 0x01, 0x00]);
+                garbage_sent += g.len() as u64;
+                mcu.radio().on_rx_bytes(&g);
+            }
+            if let Some(frame) = mcu.service(ch, t_mcu.wrapping_add(150)) {
+                let mut out = frame.to_vec();
+                let mut up = [0u8; RADIO_FRAME_MAX];
+                let n = mcu.radio().uplink_frame(&mut up);
+                out.extend_from_slice(&up[..n]);
+                frames_sent += 1;
+                frame_times.push(now_us);
+                let mut pos = 0;
+                while pos < out.len() {
+                    match master.write(&out[pos..]) {
+                        Ok(n) if n > 0 => pos += n,
+                        _ => break,
+                    }
+                }
+                // After the stop nobody reads the pty: only the daemon's time counts.
+                if now_us < stop_at {
+                    bytes_refused += (out.len() - pos) as u64;
+                    frames_before_stop += 1;
+                }
+            }
+            // The radio UART: what the core queued for it, to the ground station.
+            let mut radio = [0u8; 256];
+            loop {
+                let n = mcu.radio().take_tx(&mut radio);
+                if n == 0 {
+                    break;
+                }
+                ground.feed(&radio[..n], now_us);
+            }
+        }
+        if let Ok(n) = master.read(&mut buf) {
+            let at_us = us(Instant::now());
+            let before = mcu.last_command();
+            mcu.on_link_bytes(&buf[..n], at_us as u32);
+            if mcu.last_command() != before {
+                applied.push(at_us);
+            }
+        }
+    }
+    let status = common::wait_at_most(&mut daemon, Duration::from_secs(10));
+    let mut log = String::new();
+    if let Some(mut e) = daemon.stderr.take() {
+        let _ = e.read_to_string(&mut log);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(status.is_some_and(|s| s.success()), "daemon failed:\n{log}");
+
+    let window = |from: u64, to: u64| {
+        let frames = frame_times
+            .iter()
+            .filter(|t| (from..to).contains(t))
+            .count();
+        let cmds = applied.iter().filter(|t| (from..to).contains(t)).count();
+        (frames, cmds)
+    };
+    let heartbeats = |from: u64, to: u64| {
+        ground
+            .seen
+            .iter()
+            .filter(|(t, _, msg)| (from..to).contains(t) && matches!(msg, MavMessage::HEARTBEAT(_)))
+            .count()
+    };
+    let attitudes = |from: u64, to: u64| {
+        ground
+            .seen
+            .iter()
+            .filter(|(t, _, msg)| (from..to).contains(t) && matches!(msg, MavMessage::ATTITUDE(_)))
+            .count()
+    };
+    let acked = ground.seen.iter().any(|(_, _, msg)| {
+        matches!(msg, MavMessage::COMMAND_ACK(a) if a.command == m::MavCmd::MAV_CMD_REQUEST_MESSAGE)
+    });
+    let (quiet_frames, quiet_cmds) = window(500_000, garbage_from);
+    let (noisy_frames, noisy_cmds) = window(garbage_from, garbage_to);
+    let radio_line = log
+        .lines()
+        .rev()
+        .find(|l| l.contains("ground link:"))
+        .unwrap_or_else(|| panic!("no ground-link summary in:\n{log}"))
+        .to_owned();
+    let number_before = |label: &str| -> u64 {
+        let at = radio_line
+            .find(label)
+            .unwrap_or_else(|| panic!("no '{label}' in {radio_line}"));
+        radio_line[..at]
+            .split(|c: char| !c.is_ascii_digit())
+            .rfind(|s| !s.is_empty())
+            .and_then(|s| s.parse().ok())
+            .expect("a number")
+    };
+    let radio_garbage = number_before(" garbage");
+    let daemon_frames = common::summary_count(&log, " frames,");
+    println!(
+        "{frames_sent} frames sent, {frames_before_stop} before the stop ({bytes_refused} bytes \
+         refused by the pty), daemon decoded \
+         {daemon_frames}; commands applied per frame: {quiet_cmds}/{quiet_frames} quiet, \
+         {noisy_cmds}/{noisy_frames} with {garbage_sent} bytes of radio garbage; ground saw {} \
+         heartbeats and {} ATTITUDE with the daemon up, {} heartbeats in the 3 s after its stop; \
+         daemon: {radio_line}",
+        heartbeats(0, stop_at),
+        attitudes(0, stop_at),
+        heartbeats(stop_at, end_at),
+    );
+    // The daemon's stream reaches the ground through the core, and the ground's request is heard.
+    assert!(heartbeats(500_000, stop_at) >= 3, "{log}");
+    assert!(
+        attitudes(500_000, stop_at) >= 20,
+        "ATTITUDE at 10 Hz over the radio\n{log}"
+    );
+    assert!(
+        acked,
+        "the ground's COMMAND_LONG came up and was answered\n{log}"
+    );
+    // Garbage on the uplink: counted by the daemon, and the link's frames untouched.
+    assert!(radio_garbage > 0, "{radio_line}");
+    assert_eq!(mcu.health().commands_rejected, 0);
+    assert_eq!(bytes_refused, 0);
+    // Every frame sent before the stop decoded (but the one or two in flight at the signal).
+    assert!(
+        daemon_frames + 2 >= frames_before_stop && daemon_frames <= frames_before_stop,
+        "daemon decoded {daemon_frames} of {frames_before_stop}\n{log}"
+    );
+    assert!(
+        noisy_cmds as f64 >= 0.9 * noisy_frames as f64,
+        "commands applied {noisy_cmds} of {noisy_frames} frames under radio garbage ({quiet_cmds} of {quiet_frames} quiet)"
+    );
+    // The daemon stopped: the MCU's own failsafe heartbeat, 1 Hz, and nothing of the daemon's.
+    let after: Vec<&(u64, mavlink::MavHeader, MavMessage)> = ground
+        .seen
+        .iter()
+        .filter(|(t, _, _)| *t >= stop_at + 200_000)
+        .collect();
+    assert!(
+        (2..=4).contains(&after.len()),
+        "{} messages after the stop",
+        after.len()
+    );
+    for (_, h, msg) in &after {
+        let MavMessage::HEARTBEAT(hb) = msg else {
+            panic!("only the MCU's heartbeat after the stop, not {msg:?}")
+        };
+        assert_eq!((h.system_id, h.component_id), (1, 1));
+        assert_eq!(hb.custom_mode, 2, "failsafe");
+        assert_eq!(hb.system_status, m::MavState::MAV_STATE_CRITICAL);
+        assert_eq!(hb.mavtype, m::MavType::MAV_TYPE_HELICOPTER);
+    }
+    assert!(mcu.radio().stats().heartbeats >= 2);
+}
