@@ -39,7 +39,7 @@ use firmware_mcu::inputs::{PwmCapture, SwitchCapture};
 use firmware_mcu::mcu::{Channels, Config, Mcu, ServoOutputs, GPS_BUF, IMU_BUF, MAG_BUF};
 /// The firmware's start-up configuration ([`HarnessConfig::startup`]), re-exported for the harness's users.
 pub use firmware_mcu::startup::StartupConfig;
-use heli_protocol::{PWM_CHANNELS, SENSOR_FRAME_LEN};
+use heli_protocol::PWM_CHANNELS;
 use heli_sensors::ms5534;
 
 /// A sensor UART of the MCU.
@@ -174,7 +174,12 @@ enum Event {
     MainLoop,
     /// The link transmitter finished the frame in progress.
     TxDone,
+    /// A byte from the ground station's radio arrived on the radio UART.
+    RadioRx(u8),
 }
+
+/// The radio UART's speed (the firmware's default, docs/firmware.md "Radio").
+pub const RADIO_BAUD: u32 = 57_600;
 
 /// A simulated MS5534 on the SPI bus: returns the calibration words and the latest D1/D2 samples.
 struct FakeBaroBus {
@@ -274,6 +279,12 @@ pub struct VirtualMcu {
     rx_hunting_from_ns: [u64; 3],
     /// Per sensor UART: framing errors.
     framing_errors: [u32; 3],
+    /// The radio's receive line (bytes from the ground, one at a time at [`RADIO_BAUD`]).
+    radio_in: Wire,
+    /// When the radio UART's transmitter is free again.
+    radio_tx_free_ns: u64,
+    /// Bytes the radio UART sent to the ground, with the times their stop bits ended.
+    radio_out: Vec<LinkByte>,
 }
 
 /// A valid command frame the MCU's main loop consumed, and when (its servo outputs are updated in the
@@ -352,6 +363,9 @@ impl VirtualMcu {
             command_log: Vec::new(),
             rx_hunting_from_ns: [0; 3],
             framing_errors: [0; 3],
+            radio_in: Wire::default(),
+            radio_tx_free_ns: 0,
+            radio_out: Vec::new(),
         };
         vm.schedule(50_000_000, Event::BaroTick);
         vm.schedule(1_000_000, Event::Periodic);
@@ -454,6 +468,23 @@ impl VirtualMcu {
         for (k, &b) in bytes.iter().enumerate() {
             self.schedule(start + (k as u64 + 1) * byte_ns, Event::LinkRx(b));
         }
+    }
+
+    /// The ground station's radio sends `bytes` from `t_ns` (at [`RADIO_BAUD`], after whatever
+    /// it is still sending): they reach the MCU's radio receive ring one by one.
+    pub fn inject_radio(&mut self, t_ns: u64, bytes: &[u8]) {
+        let byte_ns = byte_time_ns(RADIO_BAUD);
+        let start = self.radio_in.reserve(t_ns, bytes.len() as u64 * byte_ns);
+        for (k, &b) in bytes.iter().enumerate() {
+            self.schedule(start + (k as u64 + 1) * byte_ns, Event::RadioRx(b));
+        }
+    }
+
+    /// Bytes the MCU's radio UART sent to the ground up to now, with times (drained): the
+    /// daemon's DOWNLINK payloads and the MCU's own heartbeat.
+    pub fn take_radio_out(&mut self) -> Vec<LinkByte> {
+        let split = self.radio_out.partition_point(|b| b.t_ns <= self.now_ns);
+        self.radio_out.drain(..split).collect()
     }
 
     /// Advances the simulation to `t_ns`; returns the bytes the MCU sent to the board meanwhile.
@@ -559,6 +590,7 @@ impl VirtualMcu {
                 self.main_loop();
             }
             Event::TxDone => self.tx_busy = false,
+            Event::RadioRx(b) => self.mcu.radio().on_rx_bytes(&[b]),
         }
     }
 
@@ -574,7 +606,27 @@ impl VirtualMcu {
             }
         }
         if let Some(frame) = self.mcu.service(self.channels, now_us) {
-            self.transmit(&frame);
+            // The sensor frame, then (same transmission) at most one UPLINK frame.
+            let mut bytes = frame.to_vec();
+            let mut up = [0u8; heli_protocol::RADIO_FRAME_MAX];
+            let n = self.mcu.radio().uplink_frame(&mut up);
+            bytes.extend_from_slice(up.get(..n).unwrap_or(&[]));
+            self.transmit(&bytes);
+        }
+        // The radio UART's interrupt: keeps its transmitter busy for the next millisecond from
+        // the ring (the main loop runs at least every millisecond).
+        let radio_ns = byte_time_ns(RADIO_BAUD);
+        while self.radio_tx_free_ns < self.now_ns + 1_000_000 {
+            let mut b = [0u8; 1];
+            if self.mcu.radio().take_tx(&mut b) == 0 {
+                break;
+            }
+            let start = self.radio_tx_free_ns.max(self.now_ns);
+            self.radio_tx_free_ns = start + radio_ns;
+            self.radio_out.push(LinkByte {
+                t_ns: self.radio_tx_free_ns,
+                byte: b[0],
+            });
         }
         let outputs = self.mcu.servo_outputs(self.channels, now_us);
         if self.servo_log.last().is_none_or(|c| c.outputs != outputs) {
@@ -586,7 +638,7 @@ impl VirtualMcu {
     }
 
     /// Starts sending a frame without blocking (the board's TX interrupt drains a buffer).
-    fn transmit(&mut self, frame: &[u8; SENSOR_FRAME_LEN]) {
+    fn transmit(&mut self, frame: &[u8]) {
         if self.tx_busy {
             self.mcu.note_frame_not_sent();
             return;
@@ -600,10 +652,7 @@ impl VirtualMcu {
                 byte,
             });
         }
-        self.schedule(
-            self.now_ns + SENSOR_FRAME_LEN as u64 * byte_ns,
-            Event::TxDone,
-        );
+        self.schedule(self.now_ns + frame.len() as u64 * byte_ns, Event::TxDone);
     }
 }
 
