@@ -363,6 +363,10 @@ mod tests {
         assert!(t.rates_hz[1..].iter().all(|r| *r == 10.0));
         assert_eq!(t.endpoint.to_string(), "udpout:127.0.0.1:14550");
         assert!(!t.signing);
+        assert!(!t.radio, "the radio is off unless asked");
+        let text = format!("{SHIPPED}\n[telemetry]\nradio = true\n");
+        let radio = crate::parse_str(&text, Path::new("x.toml")).expect("radio = true");
+        assert!(radio.telemetry.radio);
     }
 
     #[test]
@@ -378,6 +382,7 @@ mod tests {
             ),
             ("[telemetry]\nsystem_id = 0", "telemetry.system_id"),
             ("[telemetry]\nsigning = true", "telemetry.signing"),
+            ("[telemetry]\nradio = 1", "telemetry.radio"),
             (
                 "[telemetry.rates_hz]\nattitude = 80.0",
                 "telemetry.rates_hz.attitude",
