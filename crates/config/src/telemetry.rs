@@ -98,6 +98,10 @@ pub struct TelemetryConfig {
     pub signing: bool,
     /// Each stream's rate, Hz, in [`TELEMETRY_STREAMS`] order; 0 turns a stream off.
     pub rates_hz: [f64; 12],
+    /// The same stream also over the MCU's telemetry radio: DOWNLINK frames on the serial link,
+    /// the radio's bytes back in UPLINK frames (`docs/protocol.md`, "Radio frames"); `nav-daemon
+    /// run` only (the link is its). Off by default.
+    pub radio: bool,
 }
 
 impl Default for TelemetryConfig {
@@ -114,6 +118,7 @@ impl Default for TelemetryConfig {
             },
             signing: false,
             rates_hz,
+            radio: false,
         }
     }
 }
@@ -157,6 +162,9 @@ pub(crate) fn telemetry(
     };
     if let Some(v) = &t.enable {
         out.enable = boolean("telemetry.enable", v)?;
+    }
+    if let Some(v) = &t.radio {
+        out.radio = boolean("telemetry.radio", v)?;
     }
     if let Some(v) = &t.system_id {
         out.system_id =
@@ -355,6 +363,10 @@ mod tests {
         assert!(t.rates_hz[1..].iter().all(|r| *r == 10.0));
         assert_eq!(t.endpoint.to_string(), "udpout:127.0.0.1:14550");
         assert!(!t.signing);
+        assert!(!t.radio, "the radio is off unless asked");
+        let text = format!("{SHIPPED}\n[telemetry]\nradio = true\n");
+        let radio = crate::parse_str(&text, Path::new("x.toml")).expect("radio = true");
+        assert!(radio.telemetry.radio);
     }
 
     #[test]
@@ -370,6 +382,7 @@ mod tests {
             ),
             ("[telemetry]\nsystem_id = 0", "telemetry.system_id"),
             ("[telemetry]\nsigning = true", "telemetry.signing"),
+            ("[telemetry]\nradio = 1", "telemetry.radio"),
             (
                 "[telemetry.rates_hz]\nattitude = 80.0",
                 "telemetry.rates_hz.attitude",
