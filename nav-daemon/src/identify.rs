@@ -675,7 +675,9 @@ pub fn run(captures: &[PathBuf], config: &[PathBuf], out: &Path) -> Result<Ident
         ("patch.toml", patch_toml(&id, &base)),
         (
             "report.md",
-            report_md(&id, captures) + &hard_iron_md(&id) + &rotor_md(&id)
+            report_md(&id, captures)
+                + &hard_iron_md(&id)
+                + &rotor_md(&id)
                 + &sensors::report_md(&id.sensors),
         ),
     ];
