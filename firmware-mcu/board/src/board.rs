@@ -351,8 +351,9 @@ const fn max_u32(a: u32, b: u32) -> u32 {
 // Board link (USART1): RXNE interrupt + TXE-interrupt driven transmit buffer
 // ---------------------------------------------------------------------------------------------
 
-/// Largest frame [`LinkTx::send`] takes (the sensor frame is 116 bytes).
-pub const LINK_TX_CAPACITY: usize = 128;
+/// Largest transmission [`LinkTx::send`] takes: the 116-byte sensor frame and the UPLINK frame that
+/// follows it (≤ `heli_protocol::RADIO_FRAME_MAX`, 70 bytes) in one go.
+pub const LINK_TX_CAPACITY: usize = 192;
 
 /// The previous frame is still being sent.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, defmt::Format)]
@@ -418,15 +419,20 @@ impl LinkTx {
         self.pos < self.len
     }
 
-    /// Queues one frame (≤ [`LINK_TX_CAPACITY`] bytes; longer is truncated) and returns at once;
-    /// the USART1 interrupt sends it. `Err(LinkBusy)` if the previous frame is not out yet.
-    pub fn send(&mut self, frame: &[u8]) -> Result<(), LinkBusy> {
+    /// Queues one sensor frame and the UPLINK frame after it (empty: none; together ≤
+    /// [`LINK_TX_CAPACITY`] bytes, what is longer is truncated) and returns at once; the USART1
+    /// interrupt sends them back to back. `Err(LinkBusy)` if the previous one is not out yet.
+    pub fn send(&mut self, frame: &[u8], uplink: &[u8]) -> Result<(), LinkBusy> {
         if self.busy() {
             return Err(LinkBusy);
         }
-        let n = frame.len().min(LINK_TX_CAPACITY);
-        if let (Some(dst), Some(src)) = (self.buf.get_mut(..n), frame.get(..n)) {
-            dst.copy_from_slice(src);
+        let mut n = 0;
+        for part in [frame, uplink] {
+            let take = part.len().min(LINK_TX_CAPACITY - n);
+            if let (Some(dst), Some(src)) = (self.buf.get_mut(n..n + take), part.get(..take)) {
+                dst.copy_from_slice(src);
+            }
+            n += take;
         }
         self.len = n;
         self.pos = 0;
@@ -457,6 +463,76 @@ impl LinkTx {
     pub fn on_interrupt(&mut self) {
         self.pump();
         if !self.busy() {
+            self.tx.unlisten();
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Telemetry radio (UART5): RXNE interrupt + TXE-interrupt driven transmit buffer
+// ---------------------------------------------------------------------------------------------
+
+/// The radio's line speed (a SiK / 3DR telemetry radio's default), 8N1.
+pub const RADIO_BAUD: u32 = 57_600;
+
+/// Radio transmit buffer, bytes: the main loop tops it up from the core's radio ring
+/// (`Radio::take_tx`) at least every millisecond, while the radio sends 5.8 bytes a millisecond, so
+/// 64 bytes (11 ms of the line) keep the transmitter busy through a main loop delayed by a long
+/// barometer transfer or a start-up burst.
+pub const RADIO_TX_BUF: usize = 64;
+
+/// Transmit side of the radio UART: a small ring, emptied by the TXE interrupt.
+pub struct RadioTx {
+    tx: Tx<pac::UART5>,
+    buf: heapless::Deque<u8, RADIO_TX_BUF>,
+}
+
+impl RadioTx {
+    /// Wraps the UART5 transmitter.
+    pub fn new(tx: Tx<pac::UART5>) -> Self {
+        Self {
+            tx,
+            buf: heapless::Deque::new(),
+        }
+    }
+
+    /// Bytes [`RadioTx::push`] takes now.
+    pub fn room(&self) -> usize {
+        RADIO_TX_BUF - self.buf.len()
+    }
+
+    /// Queues bytes (what exceeds [`RadioTx::room`] is not taken: the caller asks first) and starts
+    /// sending at once; the TXE interrupt sends the rest.
+    pub fn push(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            if self.buf.push_back(b).is_err() {
+                break;
+            }
+        }
+        self.pump();
+        if !self.buf.is_empty() {
+            self.tx.listen();
+        }
+    }
+
+    /// Writes bytes while the data register is empty (everything at once under QEMU, whose UART
+    /// transmits synchronously).
+    #[inline(always)]
+    fn pump(&mut self) {
+        while let Some(&b) = self.buf.front() {
+            if !self.tx.is_tx_empty() || self.tx.write(b).is_err() {
+                break;
+            }
+            self.buf.pop_front();
+            stats::RADIO_TX_BYTES.inc();
+        }
+    }
+
+    /// Called from the UART5 handler: sends the next byte(s) if the data register is empty.
+    #[inline(always)]
+    pub fn on_interrupt(&mut self) {
+        self.pump();
+        if self.buf.is_empty() {
             self.tx.unlisten();
         }
     }
@@ -895,7 +971,7 @@ impl Ms5534Bus for Baro {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Landing-gear switches: PC10..PC13, pull-up, closed = low, EXTI on both edges (EXTI15_10)
+// Landing-gear switches: PC10, PC11, PB12, PC13, pull-up, closed = low, EXTI on both edges (EXTI15_10)
 // ---------------------------------------------------------------------------------------------
 
 /// The four landing-gear switches.
@@ -903,15 +979,16 @@ pub struct Switches {
     pins: (
         Pin<'C', 10, Input>,
         Pin<'C', 11, Input>,
-        Pin<'C', 12, Input>,
+        Pin<'B', 12, Input>,
         Pin<'C', 13, Input>,
     ),
 }
 
 impl Switches {
-    /// Inputs with pull-ups, EXTI10..13 on both edges.
+    /// Inputs with pull-ups, EXTI10..13 on both edges. Switch 2 is on PB12 (PC12 is the radio's
+    /// UART5 TX); it keeps EXTI line 12, so the one EXTI15_10 handler still serves all four.
     pub fn new(
-        pins: (Pin<'C', 10>, Pin<'C', 11>, Pin<'C', 12>, Pin<'C', 13>),
+        pins: (Pin<'C', 10>, Pin<'C', 11>, Pin<'B', 12>, Pin<'C', 13>),
         syscfg: &mut SysCfg,
         exti: &mut pac::EXTI,
     ) -> Self {

@@ -35,7 +35,7 @@ defmt::timestamp!("{=u32:us}", firmware_board::now_us());
 static CHANNELS: Channels = Channels::new();
 
 /// The RTIC application. Priorities (1 lowest … 4 highest): sensor UART RX 4, pilot PWM capture 3,
-/// board link RX/TX and gear switches 2, main loop, its 1 kHz tick and the barometer 1.
+/// board link RX/TX, radio RX/TX and gear switches 2, main loop, its 1 kHz tick and the barometer 1.
 #[rtic::app(device = stm32f4xx_hal::pac, peripherals = true, dispatchers = [SPI3, SDIO])]
 mod app {
     use core::sync::atomic::Ordering;
@@ -51,7 +51,7 @@ mod app {
         startup::{Action, Port, SensorReport, SensorState, Startup, StartupConfig},
     };
     use heapless::spsc::{Consumer, Producer, Queue};
-    use heli_protocol::Mode;
+    use heli_protocol::{Mode, RADIO_FRAME_MAX};
     use rtic_monotonics::systick::prelude::*;
     use stm32f4xx_hal::{
         pac::{self, Interrupt},
@@ -66,9 +66,13 @@ mod app {
     /// message, the link handler on a complete command, or the 1 kHz tick) runs the main loop once
     /// more; pending it while it runs makes it run again right after, so no wake-up is ever lost.
     const MAIN_LOOP_IRQ: Interrupt = Interrupt::CAN1_TX;
-    /// Command-link receive queue: 127 bytes (heapless keeps one slot free), 5.5 ms at 230400 baud;
-    /// the main loop drains it at least every millisecond.
-    const LINK_QUEUE: usize = 128;
+    /// Command-link receive queue: 255 bytes (heapless keeps one slot free), 11 ms at 230400 baud:
+    /// a command and two DOWNLINK frames (21 + 2 × 70 B) a period; the main loop drains it at least
+    /// every millisecond.
+    const LINK_QUEUE: usize = 256;
+    /// Radio receive queue (UART5 handler → main loop → the core's radio ring): 63 bytes, 11 ms at
+    /// 57600 baud; the main loop drains it at least every millisecond.
+    const RADIO_QUEUE: usize = 64;
     /// Barometer schedule period (20 Hz).
     const BARO_TICK_MS: u32 = 50;
     /// D2 (temperature) every 10th barometer tick.
@@ -90,6 +94,9 @@ mod app {
         mag: SensorUart<pac::UART4>,
         /// Link transmit buffer: filled by the main loop, emptied by the USART1 handler.
         link_tx: LinkTx,
+        /// Radio transmit buffer: topped up by the main loop from the core's radio ring, emptied
+        /// by the UART5 handler.
+        radio_tx: RadioTx,
         /// Servo outputs: written by the main loop, and by the failover task while the main loop
         /// has not started or has stalled. Always locked together with `failover`.
         servos: Servos,
@@ -107,6 +114,9 @@ mod app {
         link_rx: Rx<pac::USART1>,
         link_in: Producer<'static, u8>,
         link_out: Consumer<'static, u8>,
+        radio_rx: Rx<pac::UART5>,
+        radio_in: Producer<'static, u8>,
+        radio_out: Consumer<'static, u8>,
         pwm_a: PwmCaptureA,
         pwm_a_in: [PwmCapture<'static>; 4],
         pwm_b: PwmCaptureB,
@@ -138,7 +148,10 @@ mod app {
         };
     }
 
-    #[init(local = [link_queue: Queue<u8, LINK_QUEUE> = Queue::new()])]
+    #[init(local = [
+        link_queue: Queue<u8, LINK_QUEUE> = Queue::new(),
+        radio_queue: Queue<u8, RADIO_QUEUE> = Queue::new(),
+    ])]
     fn init(cx: init::Context) -> (Shared, Local) {
         let mut dp = cx.device;
         let reset_flags = take_reset_flags(&dp.RCC);
@@ -149,6 +162,7 @@ mod app {
         let gpioa = dp.GPIOA.split(&mut rcc);
         let gpiob = dp.GPIOB.split(&mut rcc);
         let gpioc = dp.GPIOC.split(&mut rcc);
+        let gpiod = dp.GPIOD.split(&mut rcc);
 
         // Servos first (issue 12, finding 7): from reset until here their pins float (GPIO reset
         // state, input); from here the timers drive them, in pilot pass-through (the failover's boot
@@ -189,6 +203,19 @@ mod app {
         link.listen(serial::Event::RxNotEmpty);
         let (link_tx, link_rx) = link.split();
         let (link_in, link_out) = cx.local.link_queue.split();
+
+        // Telemetry radio, UART5 PC12 TX / PD2 RX (AF8), 57600 8N1: the core's radio rings, through
+        // a receive queue and a transmit buffer of the board's (docs/firmware.md, "Radio").
+        let Ok(mut radio) = dp.UART5.serial::<u8>(
+            (gpioc.pc12, gpiod.pd2),
+            serial::Config::default().baudrate(RADIO_BAUD.bps()),
+            &mut rcc,
+        ) else {
+            panic!("radio baud rate");
+        };
+        radio.listen(serial::Event::RxNotEmpty);
+        let (radio_tx, radio_rx) = radio.split();
+        let (radio_in, radio_out) = cx.local.radio_queue.split();
 
         // Sensors: ports and their framers (gap thresholds: board::IMU_GAP_US, gap_us_for_baud).
         let imu = SensorUart::new(dp.USART2, (gpioa.pa2, gpioa.pa3), 38_400, &mut rcc);
@@ -257,11 +284,12 @@ mod app {
         let mut baro_schedule = BaroScheduler::new(producer!(CHANNELS.baro), BARO_D2_EVERY);
         let baro_start = baro_schedule.start(&mut baro, BARO_ATTEMPTS);
 
-        // Landing-gear switches PC10-PC13, EXTI both edges; the state at boot is published once so
-        // the frame reports it (after the core's debounce) without waiting for an edge.
+        // Landing-gear switches PC10, PC11, PB12, PC13 (EXTI10-13), both edges; the state at boot
+        // is published once so the frame reports it (after the core's debounce) without waiting
+        // for an edge.
         let mut syscfg = dp.SYSCFG.constrain(&mut rcc);
         let switches = Switches::new(
-            (gpioc.pc10, gpioc.pc11, gpioc.pc12, gpioc.pc13),
+            (gpioc.pc10, gpioc.pc11, gpiob.pb12, gpioc.pc13),
             &mut syscfg,
             &mut dp.EXTI,
         );
@@ -323,6 +351,7 @@ mod app {
                 gps,
                 mag,
                 link_tx: LinkTx::new(link_tx),
+                radio_tx: RadioTx::new(radio_tx),
                 servos,
                 failover,
             },
@@ -333,6 +362,9 @@ mod app {
                 link_rx,
                 link_in,
                 link_out,
+                radio_rx,
+                radio_in,
+                radio_out,
                 pwm_a,
                 pwm_a_in,
                 pwm_b,
@@ -489,6 +521,25 @@ mod app {
         cx.shared.link_tx.lock(|tx| tx.on_interrupt());
     }
 
+    /// UART5: radio bytes in (RXNE) to the queue the main loop empties into the core's radio ring,
+    /// radio bytes out (TXE). Nothing here wakes the main loop: the radio waits for its 1 kHz tick.
+    #[task(binds = UART5, priority = 2, shared = [radio_tx], local = [radio_rx, radio_in])]
+    fn radio(mut cx: radio::Context) {
+        loop {
+            match cx.local.radio_rx.read() {
+                Ok(b) => {
+                    stats::RADIO_RX_BYTES.inc();
+                    if cx.local.radio_in.enqueue(b).is_err() {
+                        stats::RADIO_RX_OVERFLOW.inc();
+                    }
+                }
+                Err(nb::Error::WouldBlock) => break,
+                Err(nb::Error::Other(_)) => stats::RADIO_RX_ERRORS.inc(),
+            }
+        }
+        cx.shared.radio_tx.lock(|tx| tx.on_interrupt());
+    }
+
     /// Landing-gear switch edge: the new mask, timestamped, into the switch buffer.
     #[task(binds = EXTI15_10, priority = 2, local = [switches, switch_capture])]
     fn switches(cx: switches::Context) {
@@ -504,8 +555,8 @@ mod app {
     /// `Mcu::service` (validation, offsets, the 116-byte frame) and hands a frame to the link (or
     /// counts it not sent), applies the servo outputs, and logs health once a second. Runs when
     /// pended: IMU message, command frame, 1 kHz tick.
-    #[task(binds = CAN1_TX, priority = 1, shared = [link_tx, servos, failover, imu, gps, mag], local = [
-        mcu, startup, absent_at_boot, link_out, rcc, watchdog,
+    #[task(binds = CAN1_TX, priority = 1, shared = [link_tx, radio_tx, servos, failover, imu, gps, mag], local = [
+        mcu, startup, absent_at_boot, link_out, radio_out, rcc, watchdog,
         outbox: [Outbox; 3] = [const { Outbox::new() }; 3],
         seen: [u32; 3] = [0; 3],
         startup_done: bool = false,
@@ -537,6 +588,24 @@ mod app {
             if !stale {
                 mcu.on_link_bytes(chunk.get(..n).unwrap_or(&[]), now_us());
             }
+        }
+
+        // The radio's received bytes into the core's ring (they go up after the next sensor frame).
+        loop {
+            let mut n = 0;
+            for slot in chunk.iter_mut() {
+                match cx.local.radio_out.dequeue() {
+                    Some(b) => {
+                        *slot = b;
+                        n += 1;
+                    }
+                    None => break,
+                }
+            }
+            if n == 0 {
+                break;
+            }
+            mcu.radio().on_rx_bytes(chunk.get(..n).unwrap_or(&[]));
         }
 
         if !*cx.local.startup_done {
@@ -609,10 +678,31 @@ mod app {
         }
 
         if let Some(frame) = mcu.service(&CHANNELS, now_us()) {
-            match cx.shared.link_tx.lock(|tx| tx.send(&frame)) {
+            // The UPLINK frame is built only when the sensor frame can go (outside the lock: only
+            // the main loop starts a send, so the link stays free meanwhile); it follows the
+            // sensor frame in the same transmission.
+            let sent = if cx.shared.link_tx.lock(|tx| tx.busy()) {
+                Err(LinkBusy)
+            } else {
+                let mut up = [0u8; RADIO_FRAME_MAX];
+                let n = mcu.radio().uplink_frame(&mut up);
+                let uplink = up.get(..n).unwrap_or(&[]);
+                cx.shared.link_tx.lock(|tx| tx.send(&frame, uplink))
+            };
+            match sent {
                 Ok(()) => *cx.local.frames_sent = cx.local.frames_sent.wrapping_add(1),
                 Err(LinkBusy) => mcu.note_frame_not_sent(),
             }
+        }
+        // The radio UART: its buffer topped up from the core's ring (relayed DOWNLINK bytes and
+        // the MCU's own heartbeat).
+        let room = cx.shared.radio_tx.lock(|tx| tx.room());
+        if room > 0 && mcu.radio().tx_pending() > 0 {
+            let mut out = [0u8; RADIO_TX_BUF];
+            let n = mcu.radio().take_tx(out.get_mut(..room).unwrap_or(&mut []));
+            cx.shared
+                .radio_tx
+                .lock(|tx| tx.push(out.get(..n).unwrap_or(&[])));
         }
         let out = mcu.servo_outputs(&CHANNELS, now_us());
         // Test images only (feature `stall-test`): the main loop hangs 2 s after boot, to watch
@@ -688,6 +778,20 @@ mod app {
                 stats::LINK_RX_OVERFLOW.get(),
                 stats::PWM_PULSES.get(),
                 stats::SWITCHES.load(Ordering::Relaxed),
+            );
+            let r = mcu.radio().stats();
+            defmt::info!(
+                "radio rx={=u32} (queue overflow {=u32} errors {=u32} ring dropped {=u32}) uplink frames={=u32} | downlink={=u32} (errors {=u32} dropped {=u32}) tx={=u32} heartbeats={=u32}",
+                stats::RADIO_RX_BYTES.get(),
+                stats::RADIO_RX_OVERFLOW.get(),
+                stats::RADIO_RX_ERRORS.get(),
+                r.rx_dropped,
+                r.uplink_frames,
+                r.downlink_bytes,
+                r.downlink_errors,
+                r.tx_dropped,
+                stats::RADIO_TX_BYTES.get(),
+                r.heartbeats,
             );
             *cx.local.log_n = cx.local.log_n.wrapping_add(1);
         }

@@ -46,6 +46,15 @@ pub static UART_ERRORS: Counter = Counter::new();
 pub static PWM_PULSES: Counter = Counter::new();
 /// Landing-gear switch edges.
 pub static SWITCH_EDGES: Counter = Counter::new();
+/// Bytes received from the telemetry radio (UART5).
+pub static RADIO_RX_BYTES: Counter = Counter::new();
+/// Bytes sent to the telemetry radio (UART5).
+pub static RADIO_TX_BYTES: Counter = Counter::new();
+/// Radio bytes lost because the board's receive queue was full (the core's ring counts its own).
+pub static RADIO_RX_OVERFLOW: Counter = Counter::new();
+/// Radio receive errors (overrun, framing, noise, parity): kept apart from the sensors' count in the
+/// frame, so a noisy radio never looks like a failing sensor port.
+pub static RADIO_RX_ERRORS: Counter = Counter::new();
 
 /// The last byte a handler read and its µs timestamp (for the bring-up log only).
 pub struct LastByte {
