@@ -99,5 +99,9 @@ python3 tests/qemu/run.py
 step "daemon stalls under QEMU (issue 12): SIGSTOP 2, 4, 8, 30 s; no command applied more than 40 ms after its frame"
 # The same builds (no-ops but for re-linking the two images); ~75 s of emulation, ~80-100 s in all.
 python3 tests/qemu/stall.py
+
+step "radio under QEMU (issue 14): the daemon's MAVLink relayed on UART5, garbage up the link, the MCU's own heartbeat after the kill"
+# The same builds (no-ops but for re-linking); pymavlink from the ground-station step; ~27 s of emulation.
+python3 tests/qemu/radio.py
 echo
 echo "all tests passed"
