@@ -6,6 +6,7 @@ pub mod command_frame;
 pub mod gx1;
 pub mod hmr2300;
 pub mod ms5534;
+pub mod radio_link;
 pub mod sensor_frame;
 pub mod ubx;
 
@@ -18,6 +19,7 @@ pub const TARGETS: &[(&str, Check)] = &[
     ("gx1", gx1::check),
     ("hmr2300", hmr2300::check),
     ("ms5534", ms5534::check),
+    ("radio_link", radio_link::check),
     ("sensor_frame", sensor_frame::check),
     ("ubx", ubx::check),
 ];
