@@ -124,6 +124,7 @@ def main():
     ap.add_argument("--no-build", action="store_true", help="use the images and binaries as built")
     ap.add_argument("--no-rt", action="store_true", help="do not use SCHED_FIFO even if allowed")
     ap.add_argument("--seed", type=int, default=14, help="the garbage's random seed")
+    ap.add_argument("--elf", default=ELF, help="the image to run (default: the emulator image)")
     args = ap.parse_args()
     W = args.work
     shutil.rmtree(W, ignore_errors=True)
@@ -150,7 +151,7 @@ def main():
     link_port, radio_port = free_port(), free_port()
     ports = [free_port() for _ in range(3)]
     cmd = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none",
-           "-semihosting-config", "enable=on,target=native", "-kernel", ELF,
+           "-semihosting-config", "enable=on,target=native", "-kernel", args.elf,
            "-serial", f"tcp:127.0.0.1:{link_port},server=on,wait=on,nodelay=on"]
     for p in ports:
         cmd += ["-serial", f"tcp:127.0.0.1:{p},server=on,wait=on"]
@@ -270,13 +271,18 @@ def analyse(t0, t_kill, up, radio_in, written, daemon_log):
     hb = [(t, m) for t, m in msgs if m.get_type() == "HEARTBEAT"]
     frames = [Frame(t, f) for t, f in parse_frames([(t, b) for t, b, _, _ in up])[0]]
 
+    def hz(ts):
+        """Rate from the first to the last of `ts` (a window's edges do not count)."""
+        return (len(ts) - 1) / (ts[-1] - ts[0]) if len(ts) > 1 and ts[-1] > ts[0] else 0.0
+
     # 1. the daemon's stream relayed
     a, b = win(*RELAYED)
-    n_hb = sum(1 for t, _ in hb if a <= t < b)
+    hb_in = [t for t, _ in hb if a <= t < b]
+    n_hb = len(hb_in)
     n_att = sum(1 for t, m in msgs if a <= t < b and m.get_type() == "ATTITUDE")
     types = sorted({m.get_type() for t, m in msgs if a <= t < b})
-    check("daemon's HEARTBEAT relayed at ~1 Hz", 0.7 <= n_hb / (b - a) <= 1.3,
-          f"{n_hb} in {b - a:.0f} s ({n_hb / (b - a):.2f} Hz)")
+    check("daemon's HEARTBEAT relayed at ~1 Hz", 0.8 <= hz(hb_in) <= 1.2,
+          f"{n_hb} in {b - a:.0f} s, {hz(hb_in):.3f} Hz first to last")
     check("daemon's ATTITUDE relayed (10 Hz configured)", n_att / (b - a) >= 8.0,
           f"{n_att} in {b - a:.0f} s ({n_att / (b - a):.1f} Hz); messages seen: {', '.join(types)}")
 
@@ -313,8 +319,9 @@ def analyse(t0, t_kill, up, radio_in, written, daemon_log):
           f"{len(after)} messages after the kill, other types: {others or 'none'}")
     bad = [m for _, m in own if not (m.type == 4 and m.custom_mode == 2 and m.system_status == 5)]
     check("the MCU's own HEARTBEAT at ~1 Hz: helicopter, custom mode 2, MAV_STATE_CRITICAL",
-          bool(own) and not bad and 0.8 <= len(own) / (b - a) <= 1.2,
-          f"{len(own)} in {b - a:.1f} s ({len(own) / (b - a):.2f} Hz), {len(bad)} with other fields; "
+          bool(own) and not bad and 0.8 <= hz([t for t, _ in own]) <= 1.2,
+          f"{len(own)} in {b - a:.1f} s, {hz([t for t, _ in own]):.3f} Hz first to last, "
+          f"{len(bad)} with other fields; "
           + (f"first {own[0][1].to_dict()}" if own else ""))
     first = next((t for t, _ in hb if t > t_kill), None)
     check("first MCU heartbeat after the kill", first is not None and first - t_kill < 1.5,
