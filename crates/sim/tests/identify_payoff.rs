@@ -219,6 +219,9 @@ fn measure(seed: u64, root: &Path) -> Airframe {
     }
 }
 
+/// A table row: its label, the scenario it is read from and the figure.
+type Row = (&'static str, Scenario, fn(&Figures) -> f64);
+
 fn get(a: &Airframe, s: Scenario, c: Column) -> Figures {
     a.rows
         .iter()
@@ -256,7 +259,7 @@ fn identification_pays() {
     }
     let head = COLUMNS.map(Column::name).join(" | ");
     println!("\n| seed (class) | figure | {head} |\n|---|---|---:|---:|---:|---:|");
-    let rows: [(&str, Scenario, fn(&Figures) -> f64); 5] = [
+    let rows: [Row; 5] = [
         ("forward: position h RMS, m", Scenario::Forward, |f| {
             f.pos_h_m
         }),
