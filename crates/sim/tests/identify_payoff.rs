@@ -16,7 +16,12 @@
 //! - **base**: the helicopter model over BASE (the flown class's nominal values and conventions:
 //!   what an owner who entered his airframe's nominal parameters has; the truth is those perturbed);
 //! - **patched**: the helicopter model over BASE with `patch.toml`'s keys;
-//! - **kinematic**: the strapdown baseline over BASE.
+//! - **kinematic**: the strapdown baseline over BASE;
+//! - **base, replayed**, **base + patch, replayed** (without its magnetometer keys) and **base +
+//!   patch with magnetometer, replayed**: the base flight's pin capture replayed
+//!   (`heli_sim::replay`) with BASE and with BASE + patch: a flight writes the
+//!   installation's `[magnetometer]` over any `--config`, so only a replay carries the patch's
+//!   soft and hard iron; BASE replayed is the control (it should give the base flight's figures).
 //!
 //! It prints the table docs/identification.md carries. Run:
 //! `cargo test --release -p heli-sim --test identify_payoff -- --ignored --nocapture`.
@@ -42,13 +47,28 @@ enum Column {
     Base,
     Patched,
     Kinematic,
+    BaseReplayed,
+    PatchedNoMagReplayed,
+    PatchedReplayed,
 }
 
-const COLUMNS: [Column; 4] = [
+/// The columns flown.
+const FLOWN: [Column; 4] = [
     Column::Paper,
     Column::Base,
     Column::Patched,
     Column::Kinematic,
+];
+
+/// The table's columns.
+const COLUMNS: [Column; 7] = [
+    Column::Paper,
+    Column::Base,
+    Column::Patched,
+    Column::Kinematic,
+    Column::BaseReplayed,
+    Column::PatchedNoMagReplayed,
+    Column::PatchedReplayed,
 ];
 
 impl Column {
@@ -58,6 +78,9 @@ impl Column {
             Column::Base => "base",
             Column::Patched => "base + patch",
             Column::Kinematic => "kinematic",
+            Column::BaseReplayed => "base, replayed",
+            Column::PatchedNoMagReplayed => "base + patch, replayed",
+            Column::PatchedReplayed => "base + patch with magnetometer, replayed",
         }
     }
 }
@@ -118,6 +141,23 @@ fn merge(base: &str, patch: &str) -> String {
     lines.join("\n") + "\n"
 }
 
+/// `patch` without the keys of `section` (its header, e.g. `[magnetometer]`).
+fn without_section(patch: &str, section: &str) -> String {
+    let mut inside = false;
+    let mut out = String::new();
+    for line in patch.lines() {
+        let t = line.trim();
+        if t.starts_with('[') {
+            inside = t == section;
+        }
+        if !inside {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    out
+}
+
 fn figures(dir: &Path, from_s: f64) -> Figures {
     let m = heli_report::metrics_with(
         dir,
@@ -167,6 +207,13 @@ fn measure(seed: u64, root: &Path) -> Airframe {
     let base_text = std::fs::read_to_string(&base_path).expect("daemon.toml");
     let merged_path = ident_dir.join("patched.toml");
     std::fs::write(&merged_path, merge(&base_text, &patch)).expect("patched.toml");
+    // The patch without its [magnetometer] keys: what a flight over `patched.toml` flies.
+    let no_mag_path = ident_dir.join("patched-no-mag.toml");
+    std::fs::write(
+        &no_mag_path,
+        merge(&base_text, &without_section(&patch, "[magnetometer]")),
+    )
+    .expect("patched-no-mag.toml");
     // The merged file is what the daemon's layering gives.
     let layered = nav_daemon::settings::load_layers(&[base_path.clone(), patch_path], None)
         .expect("base + patch");
@@ -189,24 +236,46 @@ fn measure(seed: u64, root: &Path) -> Airframe {
             Scenario::GyroFailure => GYROS_LOST_FROM_S,
             _ => 5.0,
         };
-        for column in COLUMNS {
+        for column in FLOWN {
             let dir = root.join(format!("s{seed}-{}-{column:?}", scenario.name()));
             let (model, config) = match column {
                 Column::Paper => (ProcessModel::Helicopter, Some(shipped_config())),
                 Column::Base => (ProcessModel::Helicopter, None),
                 Column::Patched => (ProcessModel::Helicopter, Some(merged_path.clone())),
                 Column::Kinematic => (ProcessModel::Kinematic, None),
+                Column::BaseReplayed | Column::PatchedNoMagReplayed | Column::PatchedReplayed => {
+                    unreachable!("replayed")
+                }
             };
             let mut opts =
                 FlightOptions::new(scenario, scenario.default_duration_s(), model, seed, &dir);
             opts.config = config;
             fly(&opts, |_| {}).unwrap_or_else(|e| panic!("seed {seed} {scenario:?}: {e}"));
+            rows.push((scenario, column, figures(&dir, from_s)));
             if column == Column::Base {
                 // Same airframe, same installation: the flight's own daemon.toml is BASE.
                 let flown = std::fs::read_to_string(dir.join("daemon.toml")).expect("daemon.toml");
                 assert_eq!(flown, base_text, "seed {seed}: not the identified airframe");
+                // A flight writes the installation's [magnetometer] over any --config, so the
+                // patch's magnetometer keys reach the filter only in a replay of the flight's
+                // pins (open loop: the scenarios' pilot flies on the truth), with BASE as the
+                // replay's control.
+                for (column, config) in [
+                    (Column::BaseReplayed, base_path.clone()),
+                    (Column::PatchedNoMagReplayed, no_mag_path.clone()),
+                    (Column::PatchedReplayed, merged_path.clone()),
+                ] {
+                    let out = root.join(format!("s{seed}-{}-{column:?}", scenario.name()));
+                    let mut o = heli_sim::replay::ReplayOptions::new(dir.join("pins.cap"), &out);
+                    o.config = Some(config);
+                    o.model = Some(ProcessModel::Helicopter);
+                    o.truth = Some(dir.join("truth.csv"));
+                    heli_sim::replay::replay_capture(&o)
+                        .unwrap_or_else(|e| panic!("seed {seed} {scenario:?} replay: {e}"));
+                    rows.push((scenario, column, figures(&out, from_s)));
+                    let _ = std::fs::remove_dir_all(&out);
+                }
             }
-            rows.push((scenario, column, figures(&dir, from_s)));
             let _ = std::fs::remove_dir_all(&dir);
         }
     }
@@ -258,7 +327,7 @@ fn identification_pays() {
         );
     }
     let head = COLUMNS.map(Column::name).join(" | ");
-    println!("\n| seed (class) | figure | {head} |\n|---|---|---:|---:|---:|---:|");
+    println!("\n| seed (class) | figure | {head} |\n|---|---|---:|---:|---:|---:|---:|---:|---:|");
     let rows: [Row; 5] = [
         ("forward: position h RMS, m", Scenario::Forward, |f| {
             f.pos_h_m
