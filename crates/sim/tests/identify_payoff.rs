@@ -300,7 +300,7 @@ fn get(a: &Airframe, s: Scenario, c: Column) -> Figures {
 }
 
 #[test]
-#[ignore = "36 flights and 3 identifications: ~10 min in release; prints docs/identification.md's table"]
+#[ignore = "30 flights, 27 replays, 3 identifications: ~3.5 min in release; prints docs/identification.md's table"]
 fn identification_pays() {
     let root = std::env::temp_dir().join(format!("heli-sim-payoff-{}", std::process::id()));
     let airframes: Vec<Airframe> = std::thread::scope(|s| {
