@@ -30,7 +30,10 @@ use heli_ekf::filter::EkfConfig;
 use heli_sensors::gx1::{GainScales, TickPeriod};
 
 pub use error::ConfigError;
-pub use telemetry::{Endpoint, TelemetryConfig, Tunable, MAX_STREAM_HZ, TELEMETRY_STREAMS};
+pub use telemetry::{
+    load_signing_key, Endpoint, SigningConfig, TelemetryConfig, Tunable, MAX_STREAM_HZ,
+    TELEMETRY_STREAMS,
+};
 
 /// Number of servo channels, in `heli_protocol::ServoChannel` order: lat, lon, col, ped, throttle.
 pub const SERVO_CHANNELS: usize = 5;

@@ -259,6 +259,8 @@ pub(crate) struct RawTelemetry {
     pub radio: Leaf,
     pub endpoint: Leaf,
     pub signing: Leaf,
+    pub signing_key_file: Leaf,
+    pub signing_link_id: Leaf,
     pub rates_hz: Option<RawRates>,
 }
 

@@ -93,9 +93,10 @@ pub struct TelemetryConfig {
     pub component_id: u8,
     /// Where the datagrams go.
     pub endpoint: Endpoint,
-    /// MAVLink 2 message signing. Only `false` is accepted by this version (signing comes with
-    /// the radio downlink, where a stranger's transmitter can reach the set point).
-    pub signing: bool,
+    /// MAVLink 2 message signing (`signing = true`, with `signing_key_file` and
+    /// `signing_link_id`): what stands between a stranger's radio and the set point. `None`: off
+    /// (the default), every message is taken as before.
+    pub signing: Option<SigningConfig>,
     /// Each stream's rate, Hz, in [`TELEMETRY_STREAMS`] order; 0 turns a stream off.
     pub rates_hz: [f64; 12],
     /// The same stream also over the MCU's telemetry radio: DOWNLINK frames on the serial link,
@@ -116,11 +117,78 @@ impl Default for TelemetryConfig {
                 host: "127.0.0.1".to_owned(),
                 port: 14550,
             },
-            signing: false,
+            signing: None,
             rates_hz,
             radio: false,
         }
     }
+}
+
+/// What `telemetry.signing_key_file` holds (the errors' expectation).
+const KEY_FILE_EXPECTED: &str =
+    "the path of a file holding the 32-byte secret key as 64 hexadecimal characters";
+
+/// `[telemetry] signing = true`: where the secret key is and our link id. The key itself is never
+/// in the configuration (which a ground station may write back, and which is shared): only the
+/// path of a file readable by its owner alone ([`load_signing_key`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SigningConfig {
+    /// The key file (a relative path in the configuration is resolved against the configuration
+    /// file's directory).
+    pub key_file: PathBuf,
+    /// Our link id in the signatures we send (0-255; MAVLink signing's "link id" tells a
+    /// vehicle's links apart in the receivers' replay state).
+    pub link_id: u8,
+}
+
+/// The secret key of MAVLink 2 signing from `path`: 64 hexadecimal characters (32 bytes, as
+/// `mavproxy`'s and QGroundControl's passphrase hashes print), surrounding white space allowed.
+/// Refused, as `ssh` refuses a private key, when the file's permissions let its group or anyone
+/// else read or write it (on Unix). Errors name the file and `telemetry.signing_key_file`; they
+/// never show the file's content.
+pub fn load_signing_key(path: &Path) -> Result<[u8; 32], ConfigError> {
+    const KEY: &str = "telemetry.signing_key_file";
+    let invalid = |expected: &str, found: String| ConfigError::Invalid {
+        path: path.to_owned(),
+        key: KEY.to_owned(),
+        expected: expected.to_owned(),
+        found,
+    };
+    let unreadable = |e: std::io::Error| invalid("a readable key file", e.to_string());
+    let meta = std::fs::metadata(path).map_err(unreadable)?;
+    if !meta.is_file() {
+        return Err(invalid("a regular file", "not a regular file".to_owned()));
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = meta.permissions().mode() & 0o777;
+        if mode & 0o077 != 0 {
+            return Err(invalid(
+                "a file its owner alone can read (chmod 600)",
+                format!("permissions {mode:04o}"),
+            ));
+        }
+    }
+    let text = std::fs::read_to_string(path).map_err(unreadable)?;
+    let hex = text.trim();
+    let expected = "64 hexadecimal characters (32 bytes)";
+    if hex.len() != 64 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+        // The length and the kind only: the content is a secret, even a wrong one.
+        let found = if hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+            format!("{} hexadecimal characters", hex.len())
+        } else {
+            format!("{} characters, not all hexadecimal", hex.chars().count())
+        };
+        return Err(invalid(expected, found));
+    }
+    let mut key = [0u8; 32];
+    for (k, pair) in key.iter_mut().zip(hex.as_bytes().chunks(2)) {
+        let digits = std::str::from_utf8(pair).unwrap_or("");
+        *k = u8::from_str_radix(digits, 16)
+            .map_err(|_| invalid(expected, "not hexadecimal".into()))?;
+    }
+    Ok(key)
 }
 
 /// The rule of a stream's rate: the heartbeat from 0.2 to 10 Hz (a ground station calls a vehicle
@@ -179,14 +247,38 @@ pub(crate) fn telemetry(
         out.endpoint = Endpoint::parse(text)
             .map_err(|_| cx.invalid("telemetry.endpoint", Endpoint::EXPECTED, show(v)))?;
     }
-    if let Some(v) = &t.signing {
-        if boolean("telemetry.signing", v)? {
-            return Err(cx.invalid(
-                "telemetry.signing",
-                "false (signing is not available in this version: docs/ground-station.md)",
-                show(v),
-            ));
+    let signing = match &t.signing {
+        Some(v) => boolean("telemetry.signing", v)?,
+        None => false,
+    };
+    let key_file = match &t.signing_key_file {
+        Some(v) => {
+            let text = cx.string("telemetry.signing_key_file", v, KEY_FILE_EXPECTED)?;
+            if text.trim().is_empty() {
+                return Err(cx.invalid("telemetry.signing_key_file", KEY_FILE_EXPECTED, show(v)));
+            }
+            // Relative to the configuration file's directory, as the file's reader sees it.
+            let path = Path::new(text);
+            Some(match cx.path.parent() {
+                Some(dir) if path.is_relative() => dir.join(path),
+                _ => path.to_owned(),
+            })
         }
+        None => None,
+    };
+    let link_id = match &t.signing_link_id {
+        Some(v) => {
+            u8::try_from(cx.integer("telemetry.signing_link_id", v, 0, 255, "")?).unwrap_or(0)
+        }
+        None => 0,
+    };
+    if signing {
+        let key_file = key_file.ok_or_else(|| ConfigError::Missing {
+            path: cx.path.to_owned(),
+            key: "telemetry.signing_key_file".to_owned(),
+            expected: format!("{KEY_FILE_EXPECTED} (signing = true needs one)"),
+        })?;
+        out.signing = Some(SigningConfig { key_file, link_id });
     }
     if let Some(r) = &t.rates_hz {
         for (k, name) in TELEMETRY_STREAMS.iter().enumerate() {
@@ -362,7 +454,7 @@ mod tests {
         assert_eq!(t.rates_hz[0], 1.0);
         assert!(t.rates_hz[1..].iter().all(|r| *r == 10.0));
         assert_eq!(t.endpoint.to_string(), "udpout:127.0.0.1:14550");
-        assert!(!t.signing);
+        assert!(t.signing.is_none(), "signing is off unless asked");
         assert!(!t.radio, "the radio is off unless asked");
         let text = format!("{SHIPPED}\n[telemetry]\nradio = true\n");
         let radio = crate::parse_str(&text, Path::new("x.toml")).expect("radio = true");
@@ -381,7 +473,15 @@ mod tests {
                 "telemetry.endpoint",
             ),
             ("[telemetry]\nsystem_id = 0", "telemetry.system_id"),
-            ("[telemetry]\nsigning = true", "telemetry.signing"),
+            ("[telemetry]\nsigning = 1", "telemetry.signing"),
+            (
+                "[telemetry]\nsigning_key_file = 3",
+                "telemetry.signing_key_file",
+            ),
+            (
+                "[telemetry]\nsigning_key_file = \"k\"\nsigning_link_id = 256",
+                "telemetry.signing_link_id",
+            ),
             ("[telemetry]\nradio = 1", "telemetry.radio"),
             (
                 "[telemetry.rates_hz]\nattitude = 80.0",
@@ -402,6 +502,77 @@ mod tests {
             .expect_err("typo")
             .to_string();
         assert!(m.contains("telemetry.enpoint: unknown key"), "{m}");
+    }
+
+    /// A key file of `content` with `mode`, in a directory of this test's own.
+    fn key_file(name: &str, content: &str, mode: u32) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("heli-config-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let path = dir.join("mavlink.key");
+        std::fs::write(&path, content).expect("write key");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)).expect("chmod");
+        }
+        let _ = mode;
+        path
+    }
+
+    #[test]
+    fn signing_needs_a_key_file_and_takes_the_link_id() {
+        let on = format!("{SHIPPED}\n[telemetry]\nsigning = true\n");
+        let e = crate::parse_str(&on, Path::new("dir/x.toml")).expect_err("no key file");
+        assert_eq!(e.key(), Some("telemetry.signing_key_file"), "{e}");
+        assert!(e.to_string().starts_with("dir/x.toml: "), "{e}");
+        let text = format!(
+            "{SHIPPED}\n[telemetry]\nsigning = true\nsigning_key_file = \"keys/m.key\"\nsigning_link_id = 7\n"
+        );
+        let c = crate::parse_str(&text, Path::new("dir/x.toml")).expect("signing");
+        assert_eq!(
+            c.telemetry.signing,
+            Some(SigningConfig {
+                key_file: PathBuf::from("dir/keys/m.key"),
+                link_id: 7
+            })
+        );
+        // A key file named but signing off: off.
+        let off = format!("{SHIPPED}\n[telemetry]\nsigning_key_file = \"/k\"\n");
+        let c = crate::parse_str(&off, Path::new("x.toml")).expect("off");
+        assert!(c.telemetry.signing.is_none());
+    }
+
+    #[test]
+    fn a_key_file_is_64_hex_characters_its_owner_alone_can_read() {
+        let hex = "00112233445566778899aabbccddeeff00112233445566778899AABBCCDDEEFF";
+        let good = key_file("good", &format!("{hex}\n"), 0o600);
+        let key = load_signing_key(&good).expect("good key");
+        assert_eq!(key[0..3], [0x00, 0x11, 0x22]);
+        assert_eq!(key[31], 0xFF);
+        let short = key_file("short", &hex[..62], 0o600);
+        let nonhex = key_file("nonhex", &hex.replace('a', "g"), 0o400);
+        let mut bad = vec![short, nonhex, good.with_file_name("absent.key")];
+        if cfg!(unix) {
+            bad.push(key_file("group", hex, 0o640));
+            bad.push(key_file("world", hex, 0o604));
+        }
+        for path in &bad {
+            let e = load_signing_key(path).expect_err("refused");
+            let m = e.to_string();
+            assert!(
+                m.starts_with(&format!(
+                    "{}: telemetry.signing_key_file: expected",
+                    path.display()
+                )),
+                "{m}"
+            );
+            assert!(!m.contains("8899"), "the key is never shown: {m}");
+        }
+        for path in bad.iter().chain([&good]) {
+            if let Some(dir) = path.parent() {
+                let _ = std::fs::remove_dir_all(dir);
+            }
+        }
     }
 
     #[test]
