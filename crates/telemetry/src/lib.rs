@@ -71,6 +71,33 @@ pub struct TelemetryStats {
     pub refused: u64,
     /// Set points accepted.
     pub setpoints: u64,
+    /// With signing on: messages refused because they were not signed (none is taken unsigned,
+    /// not even a HEARTBEAT: nothing from an unsigned sender reaches the parameters, the
+    /// commands or the set point).
+    pub unsigned: u64,
+    /// With signing on: signed messages refused because their signature was not ours (another
+    /// key, or bytes changed on the way).
+    pub bad_signature: u64,
+    /// With signing on: messages with a valid signature refused because their timestamp was not
+    /// newer than the last one of their stream (link id, system, component), or a new stream's
+    /// was more than a minute older than ours: a replay.
+    pub replayed: u64,
+}
+
+impl TelemetryStats {
+    /// Whole MAVLink 2 messages taken off the wire: handled, or refused by signing.
+    pub fn taken(&self) -> u64 {
+        self.received + self.unsigned + self.bad_signature + self.replayed
+    }
+}
+
+/// MAVLink 2 signing's state (`docs/ground-station.md`, "Signing"): the `mavlink` crate's
+/// [`mavlink::SigningData`] (SHA-256 signatures, its timestamps: 10 µs since 2015-01-01 and never
+/// going back, per stream replay state) and the key again, to tell a replay (a valid signature,
+/// an old timestamp) from a wrong signature in the counters.
+struct Signing {
+    data: mavlink::SigningData,
+    key: [u8; 32],
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -133,6 +160,8 @@ pub struct Telemetry {
     /// A controller change was applied since the last tick: the next waits for the next frame
     /// (each re-design takes about 2 ms; a burst of them must not hold the loop).
     applied_since_tick: bool,
+    /// `Some`: every outgoing message is signed, every incoming one must be.
+    signing: Option<Signing>,
 }
 
 impl Telemetry {
@@ -157,9 +186,29 @@ impl Telemetry {
             store_allowed: false,
             store_request: None,
             applied_since_tick: false,
+            signing: None,
         };
         out.reschedule();
         out
+    }
+
+    /// MAVLink 2 signing with `key` (`heli_config::load_signing_key`) and our `link_id`: every
+    /// message sent from now on is signed, and a received message is handled only with a valid
+    /// signature of this key and a timestamp newer than its stream's last (the spec's rules);
+    /// the others are counted ([`TelemetryStats::unsigned`], [`TelemetryStats::bad_signature`],
+    /// [`TelemetryStats::replayed`]) and cost nothing else.
+    pub fn with_signing(mut self, key: [u8; 32], link_id: u8) -> Self {
+        let config = mavlink::SigningConfig::new(key, link_id, true, false);
+        self.signing = Some(Signing {
+            data: mavlink::SigningData::from_config(config),
+            key,
+        });
+        self
+    }
+
+    /// Whether signing is on.
+    pub fn signing(&self) -> bool {
+        self.signing.is_some()
     }
 
     /// The configuration as the ground left it (what a write-back saves).
@@ -251,7 +300,8 @@ impl Telemetry {
 
     fn send(&mut self, msg: &MavMessage, emit: &mut dyn FnMut(&[u8])) {
         let mut buf = Vec::with_capacity(64);
-        if mavlink::write_v2_msg(&mut buf, self.header, msg).is_ok() {
+        let signing = self.signing.as_ref().map(|s| &s.data);
+        if mavlink::write_v2_msg_signed(&mut buf, self.header, msg, signing).is_ok() {
             self.header.sequence = self.header.sequence.wrapping_add(1);
             self.stats.messages += 1;
             self.stats.bytes += buf.len() as u64;
@@ -434,19 +484,63 @@ impl Telemetry {
 
     /// One datagram from the ground: every MAVLink 2 message in it is handled and its answers
     /// queued for the next [`Telemetry::tick`]. Bytes that are no valid message are counted and
-    /// cost nothing else.
+    /// cost nothing else. With signing on, a message without a valid signature is refused
+    /// before it is parsed.
     pub fn receive(&mut self, datagram: &[u8], snap: &Snapshot, vehicle: &mut dyn Vehicle) {
+        use mavlink::Message as _;
         let mut reader = mavlink::MavlinkReader::new(datagram);
         loop {
-            match reader.read_message::<MavMessage>(mavlink::MavlinkVersion::V2) {
-                Ok((from, msg)) => {
-                    self.stats.received += 1;
-                    self.handle(from, msg, snap, vehicle);
+            let raw = match reader.read_raw_message::<MavMessage>(mavlink::MavlinkVersion::V2) {
+                Ok(mavlink::MAVLinkMessageRaw::V2(raw)) => raw,
+                // Only MAVLink 2 is read; the filter lets no other through.
+                Ok(mavlink::MAVLinkMessageRaw::V1(_)) => {
+                    self.stats.garbage += 1;
+                    continue;
                 }
                 Err(mavlink::error::MessageReadError::Io(_)) => break,
+                Err(_) => {
+                    self.stats.garbage += 1;
+                    continue;
+                }
+            };
+            if !self.signature_ok(&raw) {
+                continue;
+            }
+            match MavMessage::parse(mavlink::MavlinkVersion::V2, raw.message_id(), raw.payload()) {
+                Ok(msg) => {
+                    self.stats.received += 1;
+                    let from = MavHeader {
+                        system_id: raw.system_id(),
+                        component_id: raw.component_id(),
+                        sequence: raw.sequence(),
+                    };
+                    self.handle(from, msg, snap, vehicle);
+                }
                 Err(_) => self.stats.garbage += 1,
             }
         }
+    }
+
+    /// With signing off, every message; with it on, a signed one whose signature is ours and whose
+    /// timestamp is newer than its stream's (the crate's [`mavlink::SigningData`] keeps the
+    /// streams), the refusals counted by kind.
+    fn signature_ok(&mut self, raw: &mavlink::MAVLinkV2MessageRaw) -> bool {
+        let Some(s) = &self.signing else { return true };
+        if raw.incompatibility_flags() & mavlink::consts::v2::IFLAG_SIGNED == 0 {
+            self.stats.unsigned += 1;
+            return false;
+        }
+        if s.data.verify_signature(raw) {
+            return true;
+        }
+        let mut expected = [0u8; mavlink::consts::v2::SIGNATURE_VALUE_SIZE];
+        raw.calculate_signature(&s.key, &mut expected);
+        if expected == raw.signature_value() {
+            self.stats.replayed += 1;
+        } else {
+            self.stats.bad_signature += 1;
+        }
+        false
     }
 
     fn for_us(&self, system: u8, component: u8) -> bool {

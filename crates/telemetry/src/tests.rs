@@ -637,3 +637,167 @@ fn a_mission_download_ends_at_once_with_an_empty_list() {
     });
     assert_eq!(count, Some((0, 255, 190)), "to the asker");
 }
+
+const KEY: [u8; 32] = [
+    0x3a, 0x91, 0x0c, 0x5e, 0x77, 0x12, 0xfe, 0x48, 0x06, 0xd3, 0x2b, 0x99, 0x40, 0x1f, 0xa7, 0x6c,
+    0x58, 0xe2, 0x0d, 0x33, 0x81, 0xbc, 0x74, 0x19, 0xc5, 0x2e, 0x60, 0xf8, 0x0a, 0x97, 0x4d, 0xb1,
+];
+
+/// A ground station's signing state (QGroundControl, MAVProxy: link id 0 is theirs).
+fn ground(key: [u8; 32]) -> mavlink::SigningData {
+    mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 0, true, false))
+}
+
+/// `packets` (unsigned, from the helpers above) signed by `g`, each with a fresh timestamp.
+fn signed(packets: &[u8], g: &mavlink::SigningData) -> Vec<u8> {
+    let mut out = Vec::new();
+    for (h, msg) in parse(packets) {
+        mavlink::write_v2_msg_signed(&mut out, h, &msg, Some(g)).expect("sign");
+    }
+    out
+}
+
+fn signing_telemetry() -> Telemetry {
+    telemetry().with_signing(KEY, 1)
+}
+
+#[test]
+fn a_signed_round_trip_sets_a_parameter_and_every_answer_is_signed() {
+    let (mut t, mut v, s) = (signing_telemetry(), Recorder::default(), hovering(1.0));
+    assert!(t.signing());
+    let g = ground(KEY);
+    t.receive(&signed(&param_set("LQR_Q_POS", 2.0), &g), &s, &mut v);
+    assert_eq!(t.stats().params_set, 1);
+    assert_eq!(v.applied.len(), 1);
+    let mut bytes = Vec::new();
+    t.tick(&s, &mut |b| bytes.extend_from_slice(b));
+    // Every message carries the signature flag and 13 signature bytes.
+    let mut at = 0;
+    let mut n = 0;
+    while let Some(&len) = bytes.get(at + 1) {
+        assert_eq!(bytes[at], 0xFD);
+        assert_eq!(bytes[at + 2] & 1, 1, "message {n} unsigned");
+        at += 12 + usize::from(len) + 13;
+        n += 1;
+    }
+    assert!(n >= 2, "heartbeat and PARAM_VALUE at least: {n}");
+    // The ground station verifies them all with the key (and refuses them with another).
+    let mut r = mavlink::MavlinkReader::new(&bytes[..]);
+    let mut verified = Vec::new();
+    while let Ok((_, m)) =
+        r.read_message_signed::<MavMessage>(mavlink::MavlinkVersion::V2, Some(&g))
+    {
+        verified.push(m);
+    }
+    assert_eq!(verified.len(), n);
+    assert_eq!(param_values(&verified), vec![("LQR_Q_POS".to_owned(), 2.0)]);
+    let stranger = ground([7; 32]);
+    let mut r = mavlink::MavlinkReader::new(&bytes[..]);
+    assert!(r
+        .read_message_signed::<MavMessage>(mavlink::MavlinkVersion::V2, Some(&stranger))
+        .is_err());
+}
+
+#[test]
+fn with_signing_on_nothing_unsigned_or_wrongly_signed_changes_anything() {
+    let (mut t, mut v, s) = (signing_telemetry(), Recorder::default(), hovering(1.0));
+    let changes = [
+        param_set("LQR_Q_POS", 2.0),
+        set_point(2.0, 0.0, -3.0),
+        command(m::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 50_000.0),
+        encode(&MavMessage::PARAM_REQUEST_LIST(
+            m::PARAM_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+            },
+        )),
+    ];
+    let before = t.tunable().config.clone();
+    // Unsigned.
+    for c in &changes {
+        t.receive(c, &s, &mut v);
+    }
+    assert_eq!(t.stats().unsigned, 4);
+    // Signed with another key.
+    let stranger = ground([0x5a; 32]);
+    for c in &changes {
+        t.receive(&signed(c, &stranger), &s, &mut v);
+    }
+    assert_eq!(t.stats().bad_signature, 4);
+    // A genuine signature (link id, timestamp, value) on another message (a forger who knows the
+    // framing and the CRC but not the key): the CRC is right, the signature is not.
+    let g = ground(KEY);
+    let genuine = signed(&param_set("LQR_Q_POS", 2.0), &g);
+    let sig = genuine
+        .get(genuine.len() - 13..)
+        .expect("signature block")
+        .to_vec();
+    let mut raw = mavlink::MAVLinkV2MessageRaw::new();
+    let (h, msg) = parse(&param_set("LQR_Q_POS", 9.0)).remove(0);
+    raw.serialize_message_for_signing(h, &msg);
+    let mut forged = raw.raw_bytes().to_vec();
+    let n = forged.len();
+    forged[n - 13..].copy_from_slice(&sig);
+    t.receive(&forged, &s, &mut v);
+    assert_eq!(t.stats().bad_signature, 5);
+    assert_eq!(t.stats().received, 0);
+    assert_eq!(t.stats().params_set + t.stats().setpoints, 0);
+    assert!(v.applied.is_empty());
+    assert_eq!(t.tunable().config, before);
+    // Nothing answered: the outbox has no PARAM_VALUE, ACK or STATUSTEXT for them.
+    let msgs = tick(&mut t, &s);
+    assert!(
+        msgs.iter().all(|m| !matches!(
+            m,
+            MavMessage::PARAM_VALUE(_)
+                | MavMessage::COMMAND_ACK(_)
+                | MavMessage::STATUSTEXT(_)
+                | MavMessage::POSITION_TARGET_LOCAL_NED(_)
+        )),
+        "{msgs:?}"
+    );
+}
+
+#[test]
+fn a_replayed_signed_message_is_refused() {
+    let (mut t, mut v, s) = (signing_telemetry(), Recorder::default(), hovering(1.0));
+    let g = ground(KEY);
+    let first = signed(&set_point(2.0, 0.0, -3.0), &g);
+    t.receive(&first, &s, &mut v);
+    assert_eq!(t.stats().setpoints, 1);
+    tick(&mut t, &s);
+    // The same bytes again (a recorded set point played back): refused.
+    t.receive(&first, &s, &mut v);
+    assert_eq!((t.stats().setpoints, t.stats().replayed), (1, 1));
+    // An older message of the same stream, recorded earlier and held back: refused too.
+    let older = signed(&param_set("LQR_Q_POS", 2.0), &g);
+    let newer = signed(&param_set("LQR_Q_POS", 3.0), &g);
+    t.receive(&newer, &s, &mut v);
+    tick(&mut t, &s);
+    t.receive(&older, &s, &mut v);
+    assert_eq!(t.stats().replayed, 2);
+    assert_eq!(t.tunable().config.control.q.position, 3.0);
+    assert_eq!(v.applied.len(), 2);
+    // A fresh message of the stream goes through.
+    t.receive(&signed(&param_set("LQR_Q_POS", 4.0), &g), &s, &mut v);
+    assert_eq!(t.tunable().config.control.q.position, 4.0);
+}
+
+#[test]
+fn with_signing_off_everything_is_as_before() {
+    let (mut t, mut v, s) = (telemetry(), Recorder::default(), hovering(1.0));
+    assert!(!t.signing());
+    t.receive(&param_set("LQR_Q_POS", 2.0), &s, &mut v);
+    assert_eq!(t.stats().params_set, 1);
+    let mut bytes = Vec::new();
+    t.tick(&s, &mut |b| bytes.extend_from_slice(b));
+    // Unsigned: no signature flag, no signature bytes.
+    let mut at = 0;
+    while let Some(&len) = bytes.get(at + 1) {
+        assert_eq!(bytes[at + 2] & 1, 0);
+        at += 12 + usize::from(len);
+    }
+    assert_eq!(at, bytes.len());
+    let st = t.stats();
+    assert_eq!((st.unsigned, st.bad_signature, st.replayed), (0, 0, 0));
+}
