@@ -83,6 +83,14 @@ impl std::fmt::Display for GroundStats {
             self.telemetry.refused,
             self.telemetry.setpoints
         )?;
+        let t = &self.telemetry;
+        if t.unsigned + t.bad_signature + t.replayed > 0 {
+            write!(
+                f,
+                "; signing refused {} unsigned, {} badly signed, {} replayed",
+                t.unsigned, t.bad_signature, t.replayed
+            )?;
+        }
         if self.radio_in + self.radio_out > 0 {
             write!(
                 f,
@@ -175,11 +183,26 @@ impl GroundLink {
             Endpoint::UdpIn { host, port } => (UdpSocket::bind(resolve(host, *port)?)?, None, true),
         };
         socket.set_nonblocking(true)?;
+        // `[telemetry] signing = true`: the key from its file (refused, naming the file and the
+        // key, when it is not 64 hex characters or others than its owner may read it).
+        let telemetry = match tunable.config.telemetry.signing.clone() {
+            Some(s) => {
+                let key = heli_config::load_signing_key(&s.key_file)
+                    .map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e.to_string()))?;
+                log::info!(
+                    "MAVLink 2 signing on (key {}, link id {}): unsigned and badly signed messages are refused",
+                    s.key_file.display(),
+                    s.link_id
+                );
+                Telemetry::new(tunable).with_signing(key, s.link_id)
+            }
+            None => Telemetry::new(tunable),
+        };
         Ok(Self {
             socket,
             peer,
             udpin,
-            telemetry: Telemetry::new(tunable),
+            telemetry,
             history: History::default(),
             stats: GroundStats::default(),
             save: None,
@@ -263,10 +286,11 @@ impl GroundLink {
             let Some(message) = r.rx.get(..total) else {
                 break;
             };
-            let before = self.telemetry.stats().received;
+            // Taken: handled, or a whole message refused by signing (not garbage).
+            let before = self.telemetry.stats().taken();
             self.telemetry
                 .receive(message, snap, &mut Retune { nav: &mut *nav });
-            if self.telemetry.stats().received > before {
+            if self.telemetry.stats().taken() > before {
                 r.rx.drain(..total);
             } else {
                 self.stats.radio_garbage += 1;

@@ -20,6 +20,10 @@
    (MAV_CMD_PREFLIGHT_STORAGE) to a file that holds the change and loads. A second daemon without
    the ground link takes the same frames at the same time: the command latency (frame's last byte
    written to its command's last byte read, matched by seq) of both, the medians within 0.5 ms.
+3. Beside them, a third daemon with `[telemetry] signing = true` (a fresh key in an owner-only
+   file) takes the first 12 s: the ground station signs (pymavlink's setup_signing) and its
+   PARAM_SET is taken, the answers arrive signed; its unsigned PARAM_SET is refused, unanswered,
+   the value unchanged, and counted in the daemon's summary.
 
 The last line is 'N passed, M failed'; exit status 0 when nothing failed.
 """
@@ -444,6 +448,81 @@ def pty_case(res, keep, records, out, telemetry, latency):
     check_streams(res, name, gs, read_csv(est_path))
 
 
+def signed_case(res, records, out, run_s=12.0):
+    """`[telemetry] signing = true` (a key file, owner-only): a signed ground station's PARAM_SET is
+    taken and every answer reaches it signed (pymavlink with a key refuses unsigned messages); the
+    same ground station's unsigned PARAM_SET is refused, unanswered, the value unchanged, and
+    counted in the daemon's summary. The first `run_s` of the recorded flight."""
+    name = "nav-daemon run, signing on"
+    key = os.urandom(32)
+    key_path = os.path.join(out, "mavlink.key")
+    with open(key_path, "w") as f:
+        f.write(key.hex() + "\n")
+    os.chmod(key_path, 0o600)
+    layer = os.path.join(out, "signing.toml")
+    with open(layer, "w") as f:
+        f.write(f'[telemetry]\nsigning = true\nsigning_key_file = "{key_path}"\nsigning_link_id = 1\n')
+    master, slave = pty.openpty()
+    tty.setraw(slave)
+    port = free_port()
+    gs = GroundStation(port)
+    gs.conn.setup_signing(key, sign_outgoing=True, link_id=0)
+    cmd = [DAEMON, "run", "--port", os.ttyname(slave), "--config", os.path.join(out, "daemon.toml"),
+           "--config", layer, "--estimate", os.devnull, "--mavlink", f"udpout:127.0.0.1:{port}"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, "RUST_LOG": "info"})
+    log = []
+    drain = threading.Thread(target=lambda: log.extend(proc.stderr), daemon=True)
+    drain.start()
+    started = []
+
+    def checks():
+        c = gs.conn
+        hb = gs.wait(lambda: gs.of("HEARTBEAT"), 3)
+        res.check(f"{name}: signed heartbeats arrive (unsigned ones would be refused by pymavlink)", bool(hb))
+        since = gs.count()
+        c.mav.param_set_send(1, 1, b"CTL_MAX_TILT", 25.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        pv = gs.wait(lambda: gs.of("PARAM_VALUE", since), 3)
+        res.check(f"{name}: a signed PARAM_SET is taken", bool(pv) and abs(pv[0][1].param_value - 25.0) < 1e-4,
+                  f"{pv[0][1].param_value if pv else None}")
+        c.mav.signing.sign_outgoing = False
+        since = gs.count()
+        c.mav.param_set_send(1, 1, b"CTL_MAX_TILT", 30.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        pv = gs.wait(lambda: gs.of("PARAM_VALUE", since), 1.5)
+        c.mav.signing.sign_outgoing = True
+        since = gs.count()
+        c.mav.param_request_read_send(1, 1, b"CTL_MAX_TILT", -1)
+        back = gs.wait(lambda: gs.of("PARAM_VALUE", since), 3)
+        res.check(f"{name}: an unsigned PARAM_SET is refused, unanswered, the value unchanged",
+                  not pv and bool(back) and abs(back[0][1].param_value - 25.0) < 1e-4,
+                  f"answered {bool(pv)}, read back {back[0][1].param_value if back else None}")
+
+    def on_time(t_s):
+        if not started and t_s > 3.0:
+            started.append(threading.Thread(target=checks, daemon=True))
+            started[0].start()
+
+    try:
+        time.sleep(0.3)
+        feed_pty(master, [r for r in records if r[0] < run_s * 1e9], on_time)
+        if started:
+            started[0].join(timeout=10)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        gs.close()
+        drain.join(timeout=2)
+        os.close(master)
+        os.close(slave)
+    text = b"".join(log).decode(errors="replace")
+    summary = [line for line in text.splitlines() if "ground link:" in line]
+    res.check(f"{name}: the daemon counts the unsigned message refused",
+              bool(summary) and "signing refused 1 unsigned" in summary[-1],
+              summary[-1] if summary else text[-500:])
+
+
 def pty_cases(res, keep, duration_s):
     """The same recorded flight into two daemons at once, with and without the ground link: the
     ground link's checks, and the command latency of both."""
@@ -453,6 +532,8 @@ def pty_cases(res, keep, duration_s):
     records = capture_records(os.path.join(out, "link.cap"))
     latency = {}
     jobs = [threading.Thread(target=pty_case, args=(res, keep, records, out, t, latency)) for t in (True, False)]
+    # The signed run, beside the pair: no extra wall time (12 s of the 25 s flight).
+    jobs.append(threading.Thread(target=signed_case, args=(res, records, out)))
     for j in jobs:
         j.start()
     for j in jobs:
