@@ -479,11 +479,13 @@ def signed_case(res, records, out, run_s=12.0):
     def checks():
         c = gs.conn
         hb = gs.wait(lambda: gs.of("HEARTBEAT"), 3)
-        res.check(f"{name}: signed heartbeats arrive (unsigned ones would be refused by pymavlink)", bool(hb))
+        res.check(f"{name}: heartbeats arrive signed and verified (pymavlink refuses unsigned ones)",
+                  bool(hb) and all(m.get_signed() for _, m in hb))
         since = gs.count()
         c.mav.param_set_send(1, 1, b"CTL_MAX_TILT", 25.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
         pv = gs.wait(lambda: gs.of("PARAM_VALUE", since), 3)
-        res.check(f"{name}: a signed PARAM_SET is taken", bool(pv) and abs(pv[0][1].param_value - 25.0) < 1e-4,
+        res.check(f"{name}: a signed PARAM_SET is taken", bool(pv) and abs(pv[0][1].param_value - 25.0) < 1e-4
+                  and pv[0][1].get_signed(),
                   f"{pv[0][1].param_value if pv else None}")
         c.mav.signing.sign_outgoing = False
         since = gs.count()
