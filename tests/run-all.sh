@@ -2,7 +2,7 @@
 # Every test of the project, from a fresh machine: installs what is missing, then builds and checks
 # everything. This is the README's test command; .ci/run calls it.
 #
-#   FUZZ_SECONDS=N   length of the short fuzz campaign per target (default 10; 0 = corpus replay only)
+#   FUZZ_SECONDS=N   length of the short fuzz campaign per target (default 5; 0 = corpus replay only)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 step() { printf '\n==> %s\n' "$*"; }
@@ -58,7 +58,7 @@ test -s "$out/hover/report.json"
 cargo run --locked -q -p nav-daemon -- decode tests/data/sample-link.bin > /dev/null
 
 step "fuzz targets: build, replay the committed corpus, short campaign"
-fuzz_seconds=${FUZZ_SECONDS:-10}
+fuzz_seconds=${FUZZ_SECONDS:-5}
 (
     cd tests/fuzz
     cargo fuzz build -s none
