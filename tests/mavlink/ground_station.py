@@ -35,7 +35,6 @@ import pty
 import select
 import shutil
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -74,19 +73,17 @@ class Results:
                 self.failed.append(name)
 
 
-def free_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class GroundStation:
     """Listens on udpin:127.0.0.1:PORT (the daemon sends there) and keeps every message with its
-    arrival time; answers go back to the sender (pymavlink's udpin)."""
+    arrival time; answers go back to the sender (pymavlink's udpin). It binds a port the kernel
+    picks and keeps it (`self.port`): a port found free and released first can be taken by any
+    process's socket before the ground station binds it (seen in CI: EADDRINUSE, the cases run
+    in parallel)."""
 
-    def __init__(self, port):
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+    def __init__(self):
+        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
                                                source_component=190)
+        self.port = self.conn.port.getsockname()[1]
         self.msgs = []  # (wall_s, msg)
         self.lock = threading.Lock()
         self.stop = False
@@ -274,8 +271,8 @@ def set_point_send(gs, p):
 def fly_case(res, seed, keep, duration_s):
     name = f"sim seed {seed}"
     out = os.path.join(keep, f"fly-{seed}")
-    port = free_port()
-    gs = GroundStation(port)
+    gs = GroundStation()
+    port = gs.port
     proc = subprocess.Popen([SIM, "fly", "--scenario", "hover", "--duration", str(duration_s), "--seed", str(seed),
                              "--out", out, "--mavlink", f"udpout:127.0.0.1:{port}"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -405,8 +402,8 @@ def pty_case(res, keep, records, out, telemetry, latency):
     name = "nav-daemon run on a pty" + ("" if telemetry else " (no telemetry)")
     master, slave = pty.openpty()
     tty.setraw(slave)
-    port = free_port()
-    gs = GroundStation(port) if telemetry else None
+    gs = GroundStation() if telemetry else None
+    port = gs.port if gs else None
     tag = "mavlink" if telemetry else "plain"
     est_path = os.path.join(out, f"daemon-estimate-{tag}.csv")
     saved = os.path.join(out, "saved.toml")
@@ -464,8 +461,8 @@ def signed_case(res, records, out, run_s=12.0):
         f.write(f'[telemetry]\nsigning = true\nsigning_key_file = "{key_path}"\nsigning_link_id = 1\n')
     master, slave = pty.openpty()
     tty.setraw(slave)
-    port = free_port()
-    gs = GroundStation(port)
+    gs = GroundStation()
+    port = gs.port
     gs.conn.setup_signing(key, sign_outgoing=True, link_id=0)
     cmd = [DAEMON, "run", "--port", os.ttyname(slave), "--config", os.path.join(out, "daemon.toml"),
            "--config", layer, "--estimate", os.devnull, "--mavlink", f"udpout:127.0.0.1:{port}"]
