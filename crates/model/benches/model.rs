@@ -1,9 +1,9 @@
-//! Criterion benchmarks of F(X, U), A = ∂F/∂X (with and without F), B = ∂F/∂U and one RK4 step,
-//! at a perturbed hover near the ground.
+//! Criterion benchmarks of F(X, U), A = ∂F/∂X (with and without F; by dual numbers and by the
+//! generated code), B = ∂F/∂U and one RK4 step, at a perturbed hover near the ground.
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use heli_model::{
-    derivative, derivative_and_jacobian, input_jacobian, jacobian, rk4_step, trim::hover_trim,
-    Controls, Parameters,
+    derivative, derivative_and_jacobian, generated, input_jacobian, jacobian, rk4_step,
+    trim::hover_trim, Controls, Parameters,
 };
 use nalgebra::Vector3;
 
@@ -28,6 +28,16 @@ fn bench(c: &mut Criterion) {
     });
     c.bench_function("derivative_and_jacobian", |b| {
         b.iter(|| derivative_and_jacobian(black_box(&x), black_box(&u), &p, false))
+    });
+    c.bench_function("generated::derivative_and_jacobian", |b| {
+        b.iter(|| generated::derivative_and_jacobian(black_box(&x), black_box(&u), &p, false))
+    });
+    // In place into a matrix it filled before, as the filter calls it.
+    let mut a = heli_model::StateJacobian::zeros();
+    c.bench_function("generated::derivative_and_jacobian_into", |b| {
+        b.iter(|| {
+            generated::derivative_and_jacobian_into(black_box(&x), black_box(&u), &p, false, &mut a)
+        })
     });
     c.bench_function("input_jacobian", |b| {
         b.iter(|| input_jacobian(black_box(&x), black_box(&u), &p, false))

@@ -8,6 +8,7 @@
 //! * [`terms`]: one function per paper equation, generic over [`Real`].
 //! * [`derivative`] = F(X, U); [`jacobian`] = A = ∂F/∂X; [`input_jacobian`] = B = ∂F/∂U — exact
 //!   (forward-mode [`Dual`] numbers through the same code, no finite differences);
+//!   [`generated`]: F and A from code generated from the same equations (sympy), the EKF's path;
 //!   [`rk4_step`] for the truth simulator; [`trim::hover_trim`] for equilibria.
 //!
 //! Pure library: no I/O, no heap allocation in F, A, B or RK4 (static nalgebra sizes).
@@ -16,6 +17,7 @@
 #![deny(missing_docs)]
 
 pub mod controls;
+pub mod generated;
 pub mod model;
 pub mod params;
 pub mod real;

@@ -14,7 +14,7 @@ fn params() -> Parameters {
 
 /// A state built from 23 numbers in [−1, 1], scaled to the flight envelope. The quaternion is
 /// deliberately left non-unit (norm 0.8…1.2) since the EKF carries such quaternions.
-fn scaled_state(r: &[f64; N_STATES]) -> State23 {
+pub(crate) fn scaled_state(r: &[f64; N_STATES]) -> State23 {
     let mut s = State23::default();
     s[X] = 20.0 * r[X];
     s[Y] = 20.0 * r[Y];
@@ -43,7 +43,7 @@ fn scaled_state(r: &[f64; N_STATES]) -> State23 {
     s
 }
 
-fn scaled_controls(r: &[f64; 5]) -> Controls {
+pub(crate) fn scaled_controls(r: &[f64; 5]) -> Controls {
     Controls::from_array([
         400.0 * r[0],
         400.0 * r[1],
