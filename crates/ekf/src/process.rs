@@ -134,11 +134,15 @@ pub fn derivative(model: ProcessModel, x: &State23, inputs: &Inputs<'_>) -> Vect
 /// falls inside the interval (the magnetometer's sample, 4 ms before the IMU's, in every frame) the
 /// interval is integrated in two sub-steps, and both use the A of the interval's first one: the
 /// state is advanced with F at each sub-step's start, the covariance with A held — the paper's own
-/// approximation, a linearisation per Ts, kept when the interval is split. Evaluating A
-/// (23-partial duals, about 1 µs) is the largest cost of a prediction after the covariance product
-/// itself; a held sub-step costs F alone.
+/// approximation, a linearisation per Ts, kept when the interval is split. A held sub-step costs F
+/// alone. The helicopter model's A comes from code generated from its equations
+/// (`heli_model::generated`, equal to the dual numbers' A to 1e-12; a fifth of their cost), the
+/// kinematic model's from 23-partial duals.
 pub struct Linearisation {
     a: Cov,
+    /// The model whose A `a` holds: the generated helicopter A writes only its structural
+    /// pattern, so a matrix another model wrote is zeroed first.
+    a_model: Option<ProcessModel>,
     rows: SparsePattern,
     /// The dense part of Q (G Q_imu Gᵀ), used when `dense_q`.
     q_imu: Cov,
@@ -154,6 +158,7 @@ impl Linearisation {
     pub fn empty() -> Self {
         Self {
             a: Cov::zeros(),
+            a_model: None,
             rows: SparsePattern {
                 len: [0; N],
                 col: [[0; N]; N],
@@ -201,7 +206,12 @@ impl Linearisation {
         let f = match model {
             ProcessModel::Helicopter => {
                 self.dense_q = false;
-                heli_model::derivative_and_jacobian_into(
+                // The generated code leaves A's structural zeros as it finds them: zero (a fresh
+                // or a helicopter A) or zeroed here.
+                if self.a_model != Some(ProcessModel::Helicopter) {
+                    self.a = Cov::zeros();
+                }
+                heli_model::generated::derivative_and_jacobian_into(
                     x,
                     &inputs.controls,
                     inputs.params,
@@ -232,6 +242,7 @@ impl Linearisation {
                 SVector::from_fn(|i, _| fd[i].re)
             }
         };
+        self.a_model = Some(model);
         self.rows.refresh(&self.a);
         self.held = true;
         self.refreshes += 1;
@@ -732,6 +743,94 @@ mod tests {
                         "{model:?}, {on_ground}: block {rows:?} x {cols:?} all zero"
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn the_generated_pattern_lies_in_the_documented_blocks_and_fills_each() {
+        // heli_model::generated writes A's symbolic structural non-zeros only: they must lie in
+        // the blocks docs/estimator.md documents (above), and every block must hold one. The
+        // symbolic inertia is a full matrix, so Γ_u reaches every rate through I⁻¹ (the blocks
+        // above give its own axis only: the shipped airframes' I is diagonal).
+        use heli_model::generated::{A_PATTERN_FLIGHT, A_PATTERN_GROUND};
+        use heli_model::state::block::{RATES, UNKNOWN_TORQUE};
+        for (on_ground, pattern) in [
+            (false, &A_PATTERN_FLIGHT[..]),
+            (true, &A_PATTERN_GROUND[..]),
+        ] {
+            let mut blocks = structural_blocks(ProcessModel::Helicopter, on_ground);
+            if !on_ground {
+                blocks.push((RATES, UNKNOWN_TORQUE));
+            }
+            let inside =
+                |i: usize, j: usize| blocks.iter().any(|(r, c)| r.contains(&i) && c.contains(&j));
+            for &(i, j) in pattern {
+                let (i, j) = (usize::from(i), usize::from(j));
+                assert!(
+                    inside(i, j),
+                    "on ground {on_ground}: ({i}, {j}) outside the blocks"
+                );
+            }
+            for (rows, cols) in &blocks {
+                let hit = pattern.iter().any(|&(i, j)| {
+                    rows.contains(&usize::from(i)) && cols.contains(&usize::from(j))
+                });
+                assert!(
+                    hit,
+                    "on ground {on_ground}: block {rows:?} x {cols:?} empty"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_helicopter_linearisation_is_the_dual_numbers_a_across_modes_and_models() {
+        // The prediction's A (generated code, written in place over the previous interval's) equals
+        // the model's dual-number A to 1e-12 relative, whatever the linearisation held before:
+        // the other mode's A, or the kinematic model's, whose entries outside the helicopter's
+        // pattern must not survive.
+        let mut rng = Rng(0xA11CE);
+        let params = Parameters::paper_airframe();
+        let noise = ImuInputNoise {
+            accel_density: 0.05,
+            gyro_density: 0.003,
+        };
+        let mut lin = Linearisation::empty();
+        let models = [ProcessModel::Helicopter, ProcessModel::Kinematic];
+        for k in 0..400 {
+            let mut x = hover_state();
+            x.0 += Vector::from_fn(|_, _| rng.next());
+            let controls = Controls {
+                delta_lat: 200.0 * rng.next(),
+                delta_lon: 200.0 * rng.next(),
+                delta_col: 600.0 + 200.0 * rng.next(),
+                delta_ped: 200.0 * rng.next(),
+                throttle: 0.0,
+            };
+            let imu = ImuSample {
+                f_b_mps2: Vector3::new(rng.next(), rng.next(), -9.8 + rng.next()),
+                omega_b_radps: Vector3::new(rng.next(), rng.next(), rng.next()),
+            };
+            let on_ground = rng.next() < 0.0;
+            let inputs = Inputs {
+                controls,
+                on_ground,
+                imu: Some(imu),
+                params: &params,
+            };
+            let model = models[usize::from(k % 7 == 3)];
+            let f = lin.refresh(model, &x, &inputs, &noise);
+            if model == ProcessModel::Helicopter {
+                let (f_ref, a_ref) =
+                    heli_model::derivative_and_jacobian(&x, &controls, &params, on_ground);
+                let mixed = |a: f64, b: f64| (a - b).abs() / (1.0 + b.abs());
+                let err = lin
+                    .a
+                    .zip_map(&a_ref, mixed)
+                    .max()
+                    .max(f.zip_map(&f_ref, mixed).max());
+                assert!(err <= 1e-12, "{k}: on ground {on_ground}: {err:e}");
             }
         }
     }
