@@ -19,6 +19,7 @@
 //!   gyro, and the rotor and unknown-force states, which nothing observes, decay to zero. The IMU's
 //!   noise enters the covariance through G = ∂F/∂(f, Ω) as Q_imu = G diag(σ_f², σ_Ω²) Gᵀ.
 
+use heli_model::generated::{A_PATTERN_FLIGHT, A_PATTERN_GROUND};
 use heli_model::real::{Dual, Real};
 use heli_model::state::{self as s, State23, N_STATES};
 use heli_model::{Controls, Parameters};
@@ -143,7 +144,11 @@ pub struct Linearisation {
     /// The model whose A `a` holds: the generated helicopter A writes only its structural
     /// pattern, so a matrix another model wrote is zeroed first.
     a_model: Option<ProcessModel>,
+    /// A's non-zeros found in its values (kinematic model, a given A).
     rows: SparsePattern,
+    /// The generated code's structural pattern of the current mode (helicopter model), used
+    /// instead of `rows`: known at compile time, so nothing is scanned.
+    fixed_rows: Option<&'static SparsePattern>,
     /// The dense part of Q (G Q_imu Gᵀ), used when `dense_q`.
     q_imu: Cov,
     dense_q: bool,
@@ -163,6 +168,7 @@ impl Linearisation {
                 len: [0; N],
                 col: [[0; N]; N],
             },
+            fixed_rows: None,
             q_imu: Cov::zeros(),
             dense_q: false,
             held: false,
@@ -243,7 +249,14 @@ impl Linearisation {
             }
         };
         self.a_model = Some(model);
-        self.rows.refresh(&self.a);
+        self.fixed_rows = match model {
+            ProcessModel::Helicopter if inputs.on_ground => Some(&GROUND_ROWS),
+            ProcessModel::Helicopter => Some(&FLIGHT_ROWS),
+            ProcessModel::Kinematic => {
+                self.rows.refresh(&self.a);
+                None
+            }
+        };
         self.held = true;
         self.refreshes += 1;
         f
@@ -324,7 +337,31 @@ struct SparsePattern {
     col: [[u8; N]; N],
 }
 
+/// The helicopter model's A in flight and on the ground: the generated code's structural
+/// non-zeros. An entry of these that is zero at a state adds a product 0·x, nothing (A and P are
+/// finite, which the filter checks): the same values as the pattern of non-zeros found at run time,
+/// without scanning A for it.
+static FLIGHT_ROWS: SparsePattern = SparsePattern::of(&A_PATTERN_FLIGHT);
+static GROUND_ROWS: SparsePattern = SparsePattern::of(&A_PATTERN_GROUND);
+
 impl SparsePattern {
+    /// The rows of a list of (row, column) entries in column-major order (at compile time).
+    const fn of(entries: &[(u8, u8)]) -> Self {
+        let mut out = Self {
+            len: [0; N],
+            col: [[0; N]; N],
+        };
+        let mut k = 0;
+        while k < entries.len() {
+            let (i, j) = entries[k];
+            let i = i as usize;
+            out.col[i][out.len[i]] = j;
+            out.len[i] += 1;
+            k += 1;
+        }
+        out
+    }
+
     fn refresh(&mut self, a: &Cov) {
         let out = self;
         out.len = [0; N];
@@ -352,7 +389,8 @@ impl Linearisation {
     #[inline(always)]
     fn row(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
         let a = &self.a.data.0;
-        self.rows.col[i][..self.rows.len[i]].iter().map(move |&k| {
+        let rows = self.fixed_rows.unwrap_or(&self.rows);
+        rows.col[i][..rows.len[i]].iter().map(move |&k| {
             let k = usize::from(k);
             (k, a[k][i])
         })
@@ -831,6 +869,14 @@ mod tests {
                     .max()
                     .max(f.zip_map(&f_ref, mixed).max());
                 assert!(err <= 1e-12, "{k}: on ground {on_ground}: {err:e}");
+                // The covariance prediction through the fixed pattern gives the values of the one
+                // through the non-zeros found in A (== also equates the zeros' signs).
+                let p = rng.spd(2.0);
+                let q_diag = Vector::from_fn(|_, _| 1.0 + rng.next());
+                let (mut fixed, mut found) = (p, p);
+                propagate(&mut fixed, &lin, &q_diag, 1.0 / 75.0);
+                propagate_covariance(&mut found, &lin.a, &q_diag, None, 1.0 / 75.0);
+                assert!(fixed == found, "{k}: on ground {on_ground}");
             }
         }
     }
