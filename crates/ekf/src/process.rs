@@ -19,7 +19,9 @@
 //!   gyro, and the rotor and unknown-force states, which nothing observes, decay to zero. The IMU's
 //!   noise enters the covariance through G = ∂F/∂(f, Ω) as Q_imu = G diag(σ_f², σ_Ω²) Gᵀ.
 
-use heli_model::generated::{A_PATTERN_FLIGHT, A_PATTERN_GROUND};
+use heli_model::generated::{
+    inertia_is_diagonal, A_PATTERN_FLIGHT, A_PATTERN_FLIGHT_DIAGONAL_INERTIA, A_PATTERN_GROUND,
+};
 use heli_model::real::{Dual, Real};
 use heli_model::state::{self as s, State23, N_STATES};
 use heli_model::{Controls, Parameters};
@@ -251,6 +253,9 @@ impl Linearisation {
         self.a_model = Some(model);
         self.fixed_rows = match model {
             ProcessModel::Helicopter if inputs.on_ground => Some(&GROUND_ROWS),
+            ProcessModel::Helicopter if inertia_is_diagonal(inputs.params) => {
+                Some(&FLIGHT_DIAGONAL_INERTIA_ROWS)
+            }
             ProcessModel::Helicopter => Some(&FLIGHT_ROWS),
             ProcessModel::Kinematic => {
                 self.rows.refresh(&self.a);
@@ -337,11 +342,13 @@ struct SparsePattern {
     col: [[u8; N]; N],
 }
 
-/// The helicopter model's A in flight and on the ground: the generated code's structural
-/// non-zeros. An entry of these that is zero at a state adds a product 0·x, nothing (A and P are
+/// The helicopter model's A in flight (a general inertia, a diagonal one) and on the ground: the
+/// generated code's structural non-zeros (`heli_model::generated::pattern`). An entry of these that is zero at a state adds a product 0·x, nothing (A and P are
 /// finite, which the filter checks): the same values as the pattern of non-zeros found at run time,
 /// without scanning A for it.
 static FLIGHT_ROWS: SparsePattern = SparsePattern::of(&A_PATTERN_FLIGHT);
+static FLIGHT_DIAGONAL_INERTIA_ROWS: SparsePattern =
+    SparsePattern::of(&A_PATTERN_FLIGHT_DIAGONAL_INERTIA);
 static GROUND_ROWS: SparsePattern = SparsePattern::of(&A_PATTERN_GROUND);
 
 impl SparsePattern {
@@ -788,17 +795,17 @@ mod tests {
     #[test]
     fn the_generated_pattern_lies_in_the_documented_blocks_and_fills_each() {
         // heli_model::generated writes A's symbolic structural non-zeros only: they must lie in
-        // the blocks docs/estimator.md documents (above), and every block must hold one. The
-        // symbolic inertia is a full matrix, so Γ_u reaches every rate through I⁻¹ (the blocks
-        // above give its own axis only: the shipped airframes' I is diagonal).
-        use heli_model::generated::{A_PATTERN_FLIGHT, A_PATTERN_GROUND};
+        // the blocks docs/estimator.md documents (above), and every block must hold one. With a
+        // non-diagonal inertia Γ_u reaches every rate through I⁻¹ (the blocks above give its own
+        // axis only: the shipped airframes' I is diagonal).
         use heli_model::state::block::{RATES, UNKNOWN_TORQUE};
-        for (on_ground, pattern) in [
-            (false, &A_PATTERN_FLIGHT[..]),
-            (true, &A_PATTERN_GROUND[..]),
+        for (on_ground, full_inertia, pattern) in [
+            (false, true, &A_PATTERN_FLIGHT[..]),
+            (false, false, &A_PATTERN_FLIGHT_DIAGONAL_INERTIA[..]),
+            (true, false, &A_PATTERN_GROUND[..]),
         ] {
             let mut blocks = structural_blocks(ProcessModel::Helicopter, on_ground);
-            if !on_ground {
+            if full_inertia {
                 blocks.push((RATES, UNKNOWN_TORQUE));
             }
             let inside =
@@ -827,9 +834,12 @@ mod tests {
         // The prediction's A (generated code, written in place over the previous interval's) equals
         // the model's dual-number A to 1e-12 relative, whatever the linearisation held before:
         // the other mode's A, or the kinematic model's, whose entries outside the helicopter's
-        // pattern must not survive.
+        // pattern must not survive; with the paper's diagonal inertia and a non-diagonal one.
         let mut rng = Rng(0xA11CE);
-        let params = Parameters::paper_airframe();
+        let mut tilted = Parameters::paper_airframe();
+        tilted.inertia[(0, 2)] = 0.02;
+        tilted.inertia[(2, 0)] = 0.02;
+        let airframes = [Parameters::paper_airframe(), tilted];
         let noise = ImuInputNoise {
             accel_density: 0.05,
             gyro_density: 0.003,
@@ -851,17 +861,18 @@ mod tests {
                 omega_b_radps: Vector3::new(rng.next(), rng.next(), rng.next()),
             };
             let on_ground = rng.next() < 0.0;
+            let params = &airframes[usize::from(k % 5 == 2)];
             let inputs = Inputs {
                 controls,
                 on_ground,
                 imu: Some(imu),
-                params: &params,
+                params,
             };
             let model = models[usize::from(k % 7 == 3)];
             let f = lin.refresh(model, &x, &inputs, &noise);
             if model == ProcessModel::Helicopter {
                 let (f_ref, a_ref) =
-                    heli_model::derivative_and_jacobian(&x, &controls, &params, on_ground);
+                    heli_model::derivative_and_jacobian(&x, &controls, params, on_ground);
                 let mixed = |a: f64, b: f64| (a - b).abs() / (1.0 + b.abs());
                 let err = lin
                     .a

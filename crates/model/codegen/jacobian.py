@@ -104,10 +104,17 @@ def quaternion_rate(q, omega):
     ]
 
 
-def rate_rate(omega, gamma_total):
-    """terms::rate_rate, Eq. 1: Ω̇ = I⁻¹(−Ω × IΩ + Γ)."""
-    w_x_iw = cross(omega, mat_vec(INERTIA, omega))
-    return mat_vec(INERTIA_INV, [gamma_total[i] - w_x_iw[i] for i in range(3)])
+def diagonal(m):
+    """m with its off-diagonal entries 0."""
+    return sp.Matrix(3, 3, lambda i, j: m[i, j] if i == j else 0)
+
+
+def rate_rate(omega, gamma_total, diagonal_inertia):
+    """terms::rate_rate, Eq. 1: Ω̇ = I⁻¹(−Ω × IΩ + Γ). With `diagonal_inertia` the off-diagonal
+    entries of I and I⁻¹ are 0 (the inverse of a diagonal I is diagonal)."""
+    i, i_inv = (diagonal(INERTIA), diagonal(INERTIA_INV)) if diagonal_inertia else (INERTIA, INERTIA_INV)
+    w_x_iw = cross(omega, mat_vec(i, omega))
+    return mat_vec(i_inv, [gamma_total[k] - w_x_iw[k] for k in range(3)])
 
 
 def gravity_body(r):
@@ -159,7 +166,7 @@ def flight_wrench(rot):
     return force, torque
 
 
-def derivative(on_ground):
+def derivative(on_ground, diagonal_inertia=False):
     """model::derivative_generic: F(X, U), the 23 state derivatives."""
     q = [q0, q1, q2, q3]
     vel = [vel_u, vel_v, vel_w]
@@ -174,7 +181,7 @@ def derivative(on_ground):
     else:
         force, torque = flight_wrench(rot)
         v_dot = velocity_rate(omega, vel, force, K["mass"])
-        w_dot = rate_rate(omega, torque)
+        w_dot = rate_rate(omega, torque, diagonal_inertia)
         d_lat, d_lon = delta_lat, delta_lon
     lat_aug, lon_aug = bell_mixer(d_lat, d_lon, bell_c, bell_d)
     a_dot, b_dot = flapping_rates(flap_a, flap_b, rate_p, rate_q, lat_aug, lon_aug)
@@ -265,9 +272,9 @@ class Printer:
         return sign + text
 
 
-def emit_mode(name, on_ground, union, pr):
-    """One mode's function: F and the entries of `union` (A's pattern over both modes)."""
-    f = sp.Matrix(derivative(on_ground))
+def emit_mode(name, on_ground, diagonal_inertia, union, pr):
+    """One mode's function: F and the entries of `union` (A's pattern over the variants)."""
+    f = sp.Matrix(derivative(on_ground, diagonal_inertia))
     jac = f.jacobian(sp.Matrix(X))
     own = set(pattern(jac))
     entries = [(i, j) for (i, j) in union if (i, j) in own]
@@ -285,6 +292,8 @@ def emit_mode(name, on_ground, union, pr):
         lines.append(f"    jac[{j}][{i}] = 0.0;")
     ops = sum(sp.count_ops(e) for _, e in subs) + sum(sp.count_ops(e) for e in reduced)
     mode = "on the ground" if on_ground else "in flight"
+    if diagonal_inertia:
+        mode += " with a diagonal inertia"
     header = [
         f"/// F and A {mode}: writes F's 23 entries and A's {len(entries)} structurally",
         f"/// non-zero entries {mode} ({len(zeros)} more of [`A_PATTERN`] set to 0; the rest of",
@@ -298,7 +307,7 @@ def emit_mode(name, on_ground, union, pr):
     unpack = [
         "    let [" + ", ".join(STATE_NAMES) + "] = *x;",
         "    let [delta_lat, delta_lon, delta_col, delta_ped] = *u;",
-        "    let Constants { " + ", ".join(PARAMS) + ", inertia, inertia_inv } = *k;",
+        "    let Constants { " + ", ".join(PARAMS) + ", inertia, inertia_inv, .. } = *k;",
     ]
     for m, nm in ((INERTIA, "inertia"), (INERTIA_INV, "inertia_inv")):
         cells = ", ".join(f"[{', '.join(str(m[i, j]) for j in range(3))}]" for i in range(3))
@@ -308,12 +317,12 @@ def emit_mode(name, on_ground, union, pr):
 
 def generate():
     pr = Printer()
-    flight_jac = sp.Matrix(derivative(False)).jacobian(sp.Matrix(X))
-    ground_jac = sp.Matrix(derivative(True)).jacobian(sp.Matrix(X))
-    flight, ground = set(pattern(flight_jac)), set(pattern(ground_jac))
-    union = sorted(flight | ground, key=lambda e: (e[1], e[0]))
-    body_flight, _ = emit_mode("flight", False, union, pr)
-    body_ground, _ = emit_mode("ground", True, union, pr)
+    structure = lambda *mode: set(pattern(sp.Matrix(derivative(*mode)).jacobian(sp.Matrix(X))))
+    flight, flight_diagonal, ground = structure(False), structure(False, True), structure(True)
+    union = sorted(flight | flight_diagonal | ground, key=lambda e: (e[1], e[0]))
+    body_flight, _ = emit_mode("flight", False, False, union, pr)
+    body_flight_diagonal, _ = emit_mode("flight_diagonal_inertia", False, True, union, pr)
+    body_ground, _ = emit_mode("ground", True, False, union, pr)
 
     def pattern_const(name, entries, doc):
         rows = ", ".join(f"({i}, {j})" for (i, j) in entries)
@@ -333,15 +342,19 @@ def generate():
     ]
     out += pattern_const(
         "A_PATTERN", union,
-        f"(row, column) of A's structurally non-zero entries in either mode, column-major "
+        f"(row, column) of A's structurally non-zero entries in any mode, column-major "
         f"({len(union)}): the only entries the generated functions write.")
     out += pattern_const(
         "A_PATTERN_FLIGHT", by_col(flight),
         f"A's structurally non-zero entries in flight ({len(flight)}), column-major.")
     out += pattern_const(
+        "A_PATTERN_FLIGHT_DIAGONAL_INERTIA", by_col(flight_diagonal),
+        f"A's structurally non-zero entries in flight with a diagonal inertia "
+        f"({len(flight_diagonal)}), column-major.")
+    out += pattern_const(
         "A_PATTERN_GROUND", by_col(ground),
         f"A's structurally non-zero entries on the ground ({len(ground)}), column-major.")
-    out += [""] + body_flight + [""] + body_ground
+    out += [""] + body_flight + [""] + body_flight_diagonal + [""] + body_ground
     return "\n".join(out) + "\n"
 
 

@@ -3,9 +3,9 @@
 //! `jacobian.rs`), the way PX4's EKF2 commits its SymForce output.
 //!
 //! Why: the dual-number path ([`crate::derivative_and_jacobian`]) carries 23 partials through
-//! every operation of F, most of them zero (A has 122 structural non-zeros of 529 in flight, 69 on
-//! the ground); the generated code computes only the non-zero entries, each from shared
-//! subexpressions. It is the EKF's prediction path; the dual numbers stay the reference (the tests
+//! every operation of F, most of them zero (A has 122 structural non-zeros of 529 in flight, 110
+//! with a diagonal inertia, 69 on the ground); the generated code computes only the non-zero
+//! entries, each from shared subexpressions. It is the EKF's prediction path; the dual numbers stay the reference (the tests
 //! here hold the two to 1e-12) and serve the trim, B and the controller.
 //!
 //! Re-generate after changing `terms.rs` or `model.rs`: restate the change in
@@ -15,7 +15,9 @@
 #[rustfmt::skip]
 mod jacobian;
 
-pub use jacobian::{A_PATTERN, A_PATTERN_FLIGHT, A_PATTERN_GROUND};
+pub use jacobian::{
+    A_PATTERN, A_PATTERN_FLIGHT, A_PATTERN_FLIGHT_DIAGONAL_INERTIA, A_PATTERN_GROUND,
+};
 
 use crate::controls::{COL, LAT, LON, PED};
 use crate::model::inertia_inverse;
@@ -59,6 +61,8 @@ pub(crate) struct Constants {
     pub inertia: [[f64; 3]; 3],
     /// I⁻¹ (all NaN for a singular I, as in the dual path), row-major.
     pub inertia_inv: [[f64; 3]; 3],
+    /// [`inertia_is_diagonal`]: the flight code may take its diagonal-inertia variant.
+    pub diagonal_inertia: bool,
 }
 
 impl Constants {
@@ -99,7 +103,29 @@ impl Constants {
             tau_ground: p.tau_ground,
             inertia: rows(&p.inertia),
             inertia_inv: rows(&inv),
+            diagonal_inertia: inertia_is_diagonal(p),
         }
+    }
+}
+
+/// Whether the inertia's off-diagonal entries are all zero (the shipped airframes'): then I⁻¹ is
+/// diagonal too, and in flight the generated code takes its variant without the products of
+/// I's and I⁻¹'s off-diagonal zeros, whose A has [`A_PATTERN_FLIGHT_DIAGONAL_INERTIA`]'s 110
+/// non-zeros instead of [`A_PATTERN_FLIGHT`]'s 122 (Γ_u then reaches only its own axis' rate).
+pub fn inertia_is_diagonal(p: &Parameters) -> bool {
+    let i = &p.inertia;
+    [(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)]
+        .iter()
+        .all(|&e| i[e] == 0.0)
+}
+
+/// The structural non-zeros of the A that [`derivative_and_jacobian_into`] computes for these
+/// parameters and mode, column-major.
+pub fn pattern(p: &Parameters, on_ground: bool) -> &'static [(u8, u8)] {
+    match (on_ground, inertia_is_diagonal(p)) {
+        (true, _) => &A_PATTERN_GROUND,
+        (false, true) => &A_PATTERN_FLIGHT_DIAGONAL_INERTIA,
+        (false, false) => &A_PATTERN_FLIGHT,
     }
 }
 
@@ -109,7 +135,9 @@ impl Constants {
 /// that are structurally zero in the current mode as 0; **every other entry of `a` must already be
 /// zero** — a matrix from `StateJacobian::zeros()` or one this function filled (so the filter,
 /// which keeps A in place, writes 125 entries per linearisation, not 529). Equal to
-/// [`crate::derivative_and_jacobian`] to rounding (tested to 1e-12 relative).
+/// [`crate::derivative_and_jacobian`] to rounding (tested to 1e-12 relative); for a degenerate
+/// diagonal inertia (a zero or non-finite moment, which [`Parameters::validate`] rejects) the rate
+/// rows are NaN as there, but the cross entries the diagonal variant drops are 0.
 #[inline]
 pub fn derivative_and_jacobian_into(
     x: &State23,
@@ -123,10 +151,10 @@ pub fn derivative_and_jacobian_into(
     let ua = [ua[LAT], ua[LON], ua[COL], ua[PED]];
     let k = Constants::new(p);
     let mut f = [0.0; N_STATES];
-    if on_ground {
-        jacobian::ground(&xa, &ua, &k, &mut f, &mut a.data.0);
-    } else {
-        jacobian::flight(&xa, &ua, &k, &mut f, &mut a.data.0);
+    match (on_ground, k.diagonal_inertia) {
+        (true, _) => jacobian::ground(&xa, &ua, &k, &mut f, &mut a.data.0),
+        (false, true) => jacobian::flight_diagonal_inertia(&xa, &ua, &k, &mut f, &mut a.data.0),
+        (false, false) => jacobian::flight(&xa, &ua, &k, &mut f, &mut a.data.0),
     }
     StateDerivative::from(f)
 }

@@ -13,12 +13,18 @@ const TOL: f64 = 1e-12;
 /// moved (`r` in [−1, 1]): a non-diagonal inertia, a tail rotor above the CG, another CG offset,
 /// ground level, trim pedal, rotor inertia and hub spring, so that every parameter term of the
 /// generated code is exercised.
-fn perturbed_params(r: &[f64; 8]) -> Parameters {
+/// (`perturbed_params(r, true)` keeps the inertia diagonal, moving its moments instead.)
+fn perturbed_params(r: &[f64; 8], diagonal_inertia: bool) -> Parameters {
     let mut p = Parameters::paper_airframe();
-    p.inertia[(0, 2)] = 0.02 * r[0];
-    p.inertia[(2, 0)] = 0.02 * r[0];
-    p.inertia[(0, 1)] = 0.01 * r[1];
-    p.inertia[(1, 0)] = 0.01 * r[1];
+    if diagonal_inertia {
+        p.inertia[(0, 0)] *= 1.0 + 0.5 * r[0];
+        p.inertia[(1, 1)] *= 1.0 + 0.5 * r[1];
+    } else {
+        p.inertia[(0, 2)] = 0.02 * r[0];
+        p.inertia[(2, 0)] = 0.02 * r[0];
+        p.inertia[(0, 1)] = 0.01 * r[1];
+        p.inertia[(1, 0)] = 0.01 * r[1];
+    }
     p.h_tail = 0.1 * r[2];
     p.x_h = 0.019 + 0.02 * r[3];
     p.z_ground = r[4];
@@ -43,16 +49,19 @@ proptest! {
 
     /// Generated F and A equal the duals' to 1e-12 over the envelope (the ground-effect region
     /// z ∈ [−5.1, 0.1] m, quaternion norms 0.8-1.2, both modes), with the paper's parameters and
-    /// perturbed ones.
+    /// perturbed ones, with a diagonal inertia and without.
     #[test]
     fn generated_f_and_a_equal_the_dual_numbers(
         r in prop::array::uniform23(-1.0f64..1.0),
         c in prop::array::uniform5(-1.0f64..1.0),
         k in prop::array::uniform8(-1.0f64..1.0),
         on_ground in any::<bool>(),
-        paper in any::<bool>(),
+        kind in 0..3u8,
     ) {
-        let p = if paper { Parameters::paper_airframe() } else { perturbed_params(&k) };
+        let p = match kind {
+            0 => Parameters::paper_airframe(),
+            _ => perturbed_params(&k, kind == 1),
+        };
         prop_assert_eq!(p.validate(), Ok(()));
         let err = worst_error(&scaled_state(&r), &scaled_controls(&c), &p, on_ground);
         prop_assert!(err <= TOL, "worst error {err:e}");
@@ -88,14 +97,18 @@ fn the_symbolic_pattern_is_exactly_what_the_dual_numbers_see() {
     // mode is in the generated pattern of that mode, and every entry of the pattern is non-zero
     // somewhere: the symbolic structure is neither too small (a missed dependency) nor loose.
     let mut rng = Rng(0x6a09_e667_f3bc_c908);
-    for (on_ground, pattern) in [
-        (false, &A_PATTERN_FLIGHT[..]),
-        (true, &A_PATTERN_GROUND[..]),
+    for (on_ground, diagonal_inertia, entries) in [
+        (false, false, &A_PATTERN_FLIGHT[..]),
+        (false, true, &A_PATTERN_FLIGHT_DIAGONAL_INERTIA[..]),
+        (true, false, &A_PATTERN_GROUND[..]),
+        (true, true, &A_PATTERN_GROUND[..]),
     ] {
-        let allowed = mask(pattern);
+        let allowed = mask(entries);
         let mut seen = [[false; N_STATES]; N_STATES];
         for _ in 0..300 {
-            let p = perturbed_params(&rng.array());
+            let p = perturbed_params(&rng.array(), diagonal_inertia);
+            assert_eq!(inertia_is_diagonal(&p), diagonal_inertia);
+            assert_eq!(pattern(&p, on_ground), entries);
             let (x, u) = (scaled_state(&rng.array()), scaled_controls(&rng.array()));
             let a = crate::jacobian(&x, &u, &p, on_ground);
             for (i, row) in seen.iter_mut().enumerate() {
@@ -111,17 +124,21 @@ fn the_symbolic_pattern_is_exactly_what_the_dual_numbers_see() {
                 }
             }
         }
-        assert_eq!(seen, allowed, "on ground {on_ground}");
+        assert_eq!(
+            seen, allowed,
+            "on ground {on_ground}, diagonal I {diagonal_inertia}"
+        );
     }
-    // A_PATTERN is their union.
-    let (fl, gr, all) = (
+    // A_PATTERN is their union (the diagonal inertia's flight pattern is within the general one).
+    let (fl, fd) = (
         mask(&A_PATTERN_FLIGHT),
-        mask(&A_PATTERN_GROUND),
-        mask(&A_PATTERN),
+        mask(&A_PATTERN_FLIGHT_DIAGONAL_INERTIA),
     );
+    let (gr, all) = (mask(&A_PATTERN_GROUND), mask(&A_PATTERN));
     for i in 0..N_STATES {
         for j in 0..N_STATES {
             assert_eq!(all[i][j], fl[i][j] || gr[i][j], "({i}, {j})");
+            assert!(fl[i][j] || !fd[i][j], "({i}, {j})");
         }
     }
 }
@@ -132,10 +149,11 @@ fn only_the_pattern_is_written_and_a_mode_change_clears_the_other_modes_entries(
     let mut rng = Rng(7);
     let (x, u) = (scaled_state(&rng.array()), scaled_controls(&rng.array()));
     let all = mask(&A_PATTERN);
-    // Outside the pattern a sentinel survives; inside, every entry is written.
+    // Outside the pattern a sentinel survives; inside, every entry is written (the diagonal
+    // inertia's cross entries as 0).
     let mut a = StateJacobian::from_element(7.0);
     let _ = derivative_and_jacobian_into(&x, &u, &p, false, &mut a);
-    let own = mask(&A_PATTERN_FLIGHT);
+    let own = mask(pattern(&p, false));
     for i in 0..N_STATES {
         for j in 0..N_STATES {
             match (all[i][j], own[i][j]) {
@@ -145,11 +163,19 @@ fn only_the_pattern_is_written_and_a_mode_change_clears_the_other_modes_entries(
             }
         }
     }
-    // In place, flight → ground → flight gives each mode's fresh A exactly.
+    // In place, flight → ground → flight, with a non-diagonal inertia and a diagonal one, gives
+    // each fresh A exactly.
     let mut a = StateJacobian::zeros();
-    for on_ground in [false, true, false] {
-        let f = derivative_and_jacobian_into(&x, &u, &p, on_ground, &mut a);
-        assert_eq!((f, a), derivative_and_jacobian(&x, &u, &p, on_ground));
+    let q = perturbed_params(&rng.array(), false);
+    for (on_ground, p) in [
+        (false, &q),
+        (true, &q),
+        (false, &p),
+        (false, &q),
+        (false, &p),
+    ] {
+        let f = derivative_and_jacobian_into(&x, &u, p, on_ground, &mut a);
+        assert_eq!((f, a), derivative_and_jacobian(&x, &u, p, on_ground));
     }
 }
 
