@@ -139,7 +139,7 @@ pub fn derivative(model: ProcessModel, x: &State23, inputs: &Inputs<'_>) -> Vect
 /// state is advanced with F at each sub-step's start, the covariance with A held — the paper's own
 /// approximation, a linearisation per Ts, kept when the interval is split. A held sub-step costs F
 /// alone. The helicopter model's A comes from code generated from its equations
-/// (`heli_model::generated`, equal to the dual numbers' A to 1e-12; a fifth of their cost), the
+/// (`heli_model::generated`, equal to the dual numbers' A to 1e-12, a sixth of their instructions), the
 /// kinematic model's from 23-partial duals.
 pub struct Linearisation {
     a: Cov,
@@ -433,7 +433,8 @@ pub fn propagate_covariance(
 /// The paper's covariance prediction, in place,
 /// `P ← (I + A Ts) P (I + A Ts)ᵀ + Q Ts + (A Q + Q Aᵀ) Ts²/2 + A Q Aᵀ Ts³/3`,
 /// with Q = diag(`q_diag`) + the linearisation's dense part (the helicopter model's Q is diagonal;
-/// the kinematic one adds the IMU's noise through G), evaluated through the sparsity of A, found at run time.
+/// the kinematic one adds the IMU's noise through G), evaluated through the sparsity of A: the
+/// generated code's structural pattern for the helicopter model, found at run time otherwise.
 ///
 /// With W = P Aᵀ and U = Q Aᵀ (P and Q symmetric), the sum is regrouped as
 ///
