@@ -139,7 +139,7 @@ pub fn derivative(model: ProcessModel, x: &State23, inputs: &Inputs<'_>) -> Vect
 /// state is advanced with F at each sub-step's start, the covariance with A held — the paper's own
 /// approximation, a linearisation per Ts, kept when the interval is split. A held sub-step costs F
 /// alone. The helicopter model's A comes from code generated from its equations
-/// (`heli_model::generated`, equal to the dual numbers' A to 1e-12, a sixth of their instructions), the
+/// (`heli_model::generated`: the dual numbers' A to 1e-12, in a sixth of their instructions), the
 /// kinematic model's from 23-partial duals.
 pub struct Linearisation {
     a: Cov,
@@ -343,9 +343,9 @@ struct SparsePattern {
 }
 
 /// The helicopter model's A in flight (a general inertia, a diagonal one) and on the ground: the
-/// generated code's structural non-zeros (`heli_model::generated::pattern`). An entry of these that is zero at a state adds a product 0·x, nothing (A and P are
-/// finite, which the filter checks): the same values as the pattern of non-zeros found at run time,
-/// without scanning A for it.
+/// generated code's structural non-zeros (`heli_model::generated::pattern`). An entry of these
+/// that is zero at a state adds a product 0·x, nothing (A and P are finite, which the filter
+/// checks): the same values as the pattern of non-zeros found at run time, without scanning A.
 static FLIGHT_ROWS: SparsePattern = SparsePattern::of(&A_PATTERN_FLIGHT);
 static FLIGHT_DIAGONAL_INERTIA_ROWS: SparsePattern =
     SparsePattern::of(&A_PATTERN_FLIGHT_DIAGONAL_INERTIA);

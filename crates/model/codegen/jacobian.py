@@ -112,7 +112,9 @@ def diagonal(m):
 def rate_rate(omega, gamma_total, diagonal_inertia):
     """terms::rate_rate, Eq. 1: Ω̇ = I⁻¹(−Ω × IΩ + Γ). With `diagonal_inertia` the off-diagonal
     entries of I and I⁻¹ are 0 (the inverse of a diagonal I is diagonal)."""
-    i, i_inv = (diagonal(INERTIA), diagonal(INERTIA_INV)) if diagonal_inertia else (INERTIA, INERTIA_INV)
+    i, i_inv = INERTIA, INERTIA_INV
+    if diagonal_inertia:
+        i, i_inv = diagonal(i), diagonal(i_inv)
     w_x_iw = cross(omega, mat_vec(i, omega))
     return mat_vec(i_inv, [gamma_total[k] - w_x_iw[k] for k in range(3)])
 

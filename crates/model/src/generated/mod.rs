@@ -5,8 +5,9 @@
 //! Why: the dual-number path ([`crate::derivative_and_jacobian`]) carries 23 partials through
 //! every operation of F, most of them zero (A has 122 structural non-zeros of 529 in flight, 110
 //! with a diagonal inertia, 69 on the ground); the generated code computes only the non-zero
-//! entries, each from shared subexpressions. It is the EKF's prediction path; the dual numbers stay the reference (the tests
-//! here hold the two to 1e-12) and serve the trim, B and the controller.
+//! entries, each from shared subexpressions. It is the EKF's prediction path; the dual numbers
+//! stay the reference (the tests here hold the two to 1e-12) and serve the trim, B and the
+//! controller.
 //!
 //! Re-generate after changing `terms.rs` or `model.rs`: restate the change in
 //! `codegen/jacobian.py`, run `python3 crates/model/codegen/jacobian.py`, and the tests below
