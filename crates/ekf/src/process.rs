@@ -19,6 +19,9 @@
 //!   gyro, and the rotor and unknown-force states, which nothing observes, decay to zero. The IMU's
 //!   noise enters the covariance through G = ∂F/∂(f, Ω) as Q_imu = G diag(σ_f², σ_Ω²) Gᵀ.
 
+use heli_model::generated::{
+    inertia_is_diagonal, A_PATTERN_FLIGHT, A_PATTERN_FLIGHT_DIAGONAL_INERTIA, A_PATTERN_GROUND,
+};
 use heli_model::real::{Dual, Real};
 use heli_model::state::{self as s, State23, N_STATES};
 use heli_model::{Controls, Parameters};
@@ -134,12 +137,20 @@ pub fn derivative(model: ProcessModel, x: &State23, inputs: &Inputs<'_>) -> Vect
 /// falls inside the interval (the magnetometer's sample, 4 ms before the IMU's, in every frame) the
 /// interval is integrated in two sub-steps, and both use the A of the interval's first one: the
 /// state is advanced with F at each sub-step's start, the covariance with A held — the paper's own
-/// approximation, a linearisation per Ts, kept when the interval is split. Evaluating A
-/// (23-partial duals, about 1 µs) is the largest cost of a prediction after the covariance product
-/// itself; a held sub-step costs F alone.
+/// approximation, a linearisation per Ts, kept when the interval is split. A held sub-step costs F
+/// alone. The helicopter model's A comes from code generated from its equations
+/// (`heli_model::generated`: the dual numbers' A to 1e-12, in a sixth of their instructions), the
+/// kinematic model's from 23-partial duals.
 pub struct Linearisation {
     a: Cov,
+    /// The model whose A `a` holds: the generated helicopter A writes only its structural
+    /// pattern, so a matrix another model wrote is zeroed first.
+    a_model: Option<ProcessModel>,
+    /// A's non-zeros found in its values (kinematic model, a given A).
     rows: SparsePattern,
+    /// The generated code's structural pattern of the current mode (helicopter model), used
+    /// instead of `rows`: known at compile time, so nothing is scanned.
+    fixed_rows: Option<&'static SparsePattern>,
     /// The dense part of Q (G Q_imu Gᵀ), used when `dense_q`.
     q_imu: Cov,
     dense_q: bool,
@@ -154,10 +165,12 @@ impl Linearisation {
     pub fn empty() -> Self {
         Self {
             a: Cov::zeros(),
+            a_model: None,
             rows: SparsePattern {
                 len: [0; N],
                 col: [[0; N]; N],
             },
+            fixed_rows: None,
             q_imu: Cov::zeros(),
             dense_q: false,
             held: false,
@@ -201,7 +214,12 @@ impl Linearisation {
         let f = match model {
             ProcessModel::Helicopter => {
                 self.dense_q = false;
-                heli_model::derivative_and_jacobian_into(
+                // The generated code leaves A's structural zeros as it finds them: zero (a fresh
+                // or a helicopter A) or zeroed here.
+                if self.a_model != Some(ProcessModel::Helicopter) {
+                    self.a = Cov::zeros();
+                }
+                heli_model::generated::derivative_and_jacobian_into(
                     x,
                     &inputs.controls,
                     inputs.params,
@@ -232,7 +250,18 @@ impl Linearisation {
                 SVector::from_fn(|i, _| fd[i].re)
             }
         };
-        self.rows.refresh(&self.a);
+        self.a_model = Some(model);
+        self.fixed_rows = match model {
+            ProcessModel::Helicopter if inputs.on_ground => Some(&GROUND_ROWS),
+            ProcessModel::Helicopter if inertia_is_diagonal(inputs.params) => {
+                Some(&FLIGHT_DIAGONAL_INERTIA_ROWS)
+            }
+            ProcessModel::Helicopter => Some(&FLIGHT_ROWS),
+            ProcessModel::Kinematic => {
+                self.rows.refresh(&self.a);
+                None
+            }
+        };
         self.held = true;
         self.refreshes += 1;
         f
@@ -313,7 +342,33 @@ struct SparsePattern {
     col: [[u8; N]; N],
 }
 
+/// The helicopter model's A in flight (a general inertia, a diagonal one) and on the ground: the
+/// generated code's structural non-zeros (`heli_model::generated::pattern`). An entry of these
+/// that is zero at a state adds a product 0·x, nothing (A and P are finite, which the filter
+/// checks): the same values as the pattern of non-zeros found at run time, without scanning A.
+static FLIGHT_ROWS: SparsePattern = SparsePattern::of(&A_PATTERN_FLIGHT);
+static FLIGHT_DIAGONAL_INERTIA_ROWS: SparsePattern =
+    SparsePattern::of(&A_PATTERN_FLIGHT_DIAGONAL_INERTIA);
+static GROUND_ROWS: SparsePattern = SparsePattern::of(&A_PATTERN_GROUND);
+
 impl SparsePattern {
+    /// The rows of a list of (row, column) entries in column-major order (at compile time).
+    const fn of(entries: &[(u8, u8)]) -> Self {
+        let mut out = Self {
+            len: [0; N],
+            col: [[0; N]; N],
+        };
+        let mut k = 0;
+        while k < entries.len() {
+            let (i, j) = entries[k];
+            let i = i as usize;
+            out.col[i][out.len[i]] = j;
+            out.len[i] += 1;
+            k += 1;
+        }
+        out
+    }
+
     fn refresh(&mut self, a: &Cov) {
         let out = self;
         out.len = [0; N];
@@ -341,7 +396,8 @@ impl Linearisation {
     #[inline(always)]
     fn row(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
         let a = &self.a.data.0;
-        self.rows.col[i][..self.rows.len[i]].iter().map(move |&k| {
+        let rows = self.fixed_rows.unwrap_or(&self.rows);
+        rows.col[i][..rows.len[i]].iter().map(move |&k| {
             let k = usize::from(k);
             (k, a[k][i])
         })
@@ -377,7 +433,8 @@ pub fn propagate_covariance(
 /// The paper's covariance prediction, in place,
 /// `P ← (I + A Ts) P (I + A Ts)ᵀ + Q Ts + (A Q + Q Aᵀ) Ts²/2 + A Q Aᵀ Ts³/3`,
 /// with Q = diag(`q_diag`) + the linearisation's dense part (the helicopter model's Q is diagonal;
-/// the kinematic one adds the IMU's noise through G), evaluated through the sparsity of A, found at run time.
+/// the kinematic one adds the IMU's noise through G), evaluated through the sparsity of A: the
+/// generated code's structural pattern for the helicopter model, found at run time otherwise.
 ///
 /// With W = P Aᵀ and U = Q Aᵀ (P and Q symmetric), the sum is regrouped as
 ///
@@ -732,6 +789,106 @@ mod tests {
                         "{model:?}, {on_ground}: block {rows:?} x {cols:?} all zero"
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn the_generated_pattern_lies_in_the_documented_blocks_and_fills_each() {
+        // heli_model::generated writes A's symbolic structural non-zeros only: they must lie in
+        // the blocks docs/estimator.md documents (above), and every block must hold one. With a
+        // non-diagonal inertia Γ_u reaches every rate through I⁻¹ (the blocks above give its own
+        // axis only: the shipped airframes' I is diagonal).
+        use heli_model::state::block::{RATES, UNKNOWN_TORQUE};
+        for (on_ground, full_inertia, pattern) in [
+            (false, true, &A_PATTERN_FLIGHT[..]),
+            (false, false, &A_PATTERN_FLIGHT_DIAGONAL_INERTIA[..]),
+            (true, false, &A_PATTERN_GROUND[..]),
+        ] {
+            let mut blocks = structural_blocks(ProcessModel::Helicopter, on_ground);
+            if full_inertia {
+                blocks.push((RATES, UNKNOWN_TORQUE));
+            }
+            let inside =
+                |i: usize, j: usize| blocks.iter().any(|(r, c)| r.contains(&i) && c.contains(&j));
+            for &(i, j) in pattern {
+                let (i, j) = (usize::from(i), usize::from(j));
+                assert!(
+                    inside(i, j),
+                    "on ground {on_ground}: ({i}, {j}) outside the blocks"
+                );
+            }
+            for (rows, cols) in &blocks {
+                let hit = pattern.iter().any(|&(i, j)| {
+                    rows.contains(&usize::from(i)) && cols.contains(&usize::from(j))
+                });
+                assert!(
+                    hit,
+                    "on ground {on_ground}: block {rows:?} x {cols:?} empty"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_helicopter_linearisation_is_the_dual_numbers_a_across_modes_and_models() {
+        // The prediction's A (generated code, written in place over the previous interval's) equals
+        // the model's dual-number A to 1e-12 relative, whatever the linearisation held before:
+        // the other mode's A, or the kinematic model's, whose entries outside the helicopter's
+        // pattern must not survive; with the paper's diagonal inertia and a non-diagonal one.
+        let mut rng = Rng(0xA11CE);
+        let mut tilted = Parameters::paper_airframe();
+        tilted.inertia[(0, 2)] = 0.02;
+        tilted.inertia[(2, 0)] = 0.02;
+        let airframes = [Parameters::paper_airframe(), tilted];
+        let noise = ImuInputNoise {
+            accel_density: 0.05,
+            gyro_density: 0.003,
+        };
+        let mut lin = Linearisation::empty();
+        let models = [ProcessModel::Helicopter, ProcessModel::Kinematic];
+        for k in 0..400 {
+            let mut x = hover_state();
+            x.0 += Vector::from_fn(|_, _| rng.next());
+            let controls = Controls {
+                delta_lat: 200.0 * rng.next(),
+                delta_lon: 200.0 * rng.next(),
+                delta_col: 600.0 + 200.0 * rng.next(),
+                delta_ped: 200.0 * rng.next(),
+                throttle: 0.0,
+            };
+            let imu = ImuSample {
+                f_b_mps2: Vector3::new(rng.next(), rng.next(), -9.8 + rng.next()),
+                omega_b_radps: Vector3::new(rng.next(), rng.next(), rng.next()),
+            };
+            let on_ground = rng.next() < 0.0;
+            let params = &airframes[usize::from(k % 5 == 2)];
+            let inputs = Inputs {
+                controls,
+                on_ground,
+                imu: Some(imu),
+                params,
+            };
+            let model = models[usize::from(k % 7 == 3)];
+            let f = lin.refresh(model, &x, &inputs, &noise);
+            if model == ProcessModel::Helicopter {
+                let (f_ref, a_ref) =
+                    heli_model::derivative_and_jacobian(&x, &controls, params, on_ground);
+                let mixed = |a: f64, b: f64| (a - b).abs() / (1.0 + b.abs());
+                let err = lin
+                    .a
+                    .zip_map(&a_ref, mixed)
+                    .max()
+                    .max(f.zip_map(&f_ref, mixed).max());
+                assert!(err <= 1e-12, "{k}: on ground {on_ground}: {err:e}");
+                // The covariance prediction through the fixed pattern gives the values of the one
+                // through the non-zeros found in A (== also equates the zeros' signs).
+                let p = rng.spd(2.0);
+                let q_diag = Vector::from_fn(|_, _| 1.0 + rng.next());
+                let (mut fixed, mut found) = (p, p);
+                propagate(&mut fixed, &lin, &q_diag, 1.0 / 75.0);
+                propagate_covariance(&mut found, &lin.a, &q_diag, None, 1.0 / 75.0);
+                assert!(fixed == found, "{k}: on ground {on_ground}");
             }
         }
     }
