@@ -47,6 +47,9 @@ if grep -qE '^(warning|error)' "$board_log"; then
 fi
 
 step "unit, property and cross-crate tests (the simulator with its PX4 EKF2 column)"
+# sympy (PyPI, pinned): the generated Jacobian's test re-runs crates/model/codegen/jacobian.py and
+# compares its output with the committed file (skipped, and said so, without it).
+python3 -c "import sympy; assert sympy.__version__ == '1.14.0'" >/dev/null 2>&1 || python3 -m pip install -q sympy==1.14.0 || python3 -m pip install -q --break-system-packages sympy==1.14.0
 cargo test --workspace --locked --features heli-sim/px4
 # A simulator built without EKF2 refuses --peer-px4 with a clear error.
 cargo test --locked -q -p heli-sim --test peer

@@ -1421,13 +1421,15 @@ impl EkfConfig {
         let mut p0 = Vector::zeros();
         let mut pmax = Vector::zeros();
         for (range, q_sigma, p0_sigma, max_sigma) in [
-            // Tuned on the simulator's hover (docs/estimator.md): with the attitude at 0.01/√s, rates at
-            // 0.5 and the unknowns at 2 N / 0.5 N·m per √s the filter was overconfident (half the
-            // magnetometer samples gated) and the attitude drifted by 14° RMS.
+            // Tuned over the simulator's family (docs/estimator.md, "Tuning and accuracy"): the
+            // velocity, attitude and rates as low as keeps the true error inside 2σ 90-99 % of the
+            // time (at 0.5, 0.05, 2 the attitude's σ was 5° against a true 0.5°: 100 % inside, and
+            // the GPS velocity could not tell the tilt, which the heading then inherited through
+            // the field's inclination); at attitude 0.005 the filter is overconfident.
             (s::X..s::X + 3, 0.01, 10.0, 1e4),
-            (s::U..s::U + 3, 0.5, 1.0, 100.0),
-            (s::Q0..s::Q0 + 4, 0.05, 0.05, 1.0),
-            (s::P..s::P + 3, 2.0, 0.1, 10.0),
+            (s::U..s::U + 3, 0.1, 1.0, 100.0),
+            (s::Q0..s::Q0 + 4, 0.007, 0.05, 1.0),
+            (s::P..s::P + 3, 0.5, 0.1, 10.0),
             (s::A..s::A + 4, 0.05, 0.05, 1.0),
             (s::FUX..s::FUX + 3, 5.0, 5.0, 100.0),
             (s::GUX..s::GUX + 3, 2.0, 1.0, 20.0),
