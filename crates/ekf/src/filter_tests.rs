@@ -812,9 +812,11 @@ fn a_barometer_frozen_before_a_climb_is_declared_and_its_read_outs_taken_back() 
     assert!((40.0..42.0).contains(&start), "{st:?}");
     // Two steps (1.68 m) of true climb take 3.86 s (0.25 m over the 1 s ramp, then 0.5 m/s); the
     // estimate's climb lags it, the frozen read-outs holding it (fully weighted for the first
-    // 18, 18/k after): measured 4.19 s (4.78 s when every repeat had its full weight).
+    // 18, 18/k after): measured 4.51 s (4.19 s with the velocity's process noise at 0.5 m/s/√s
+    // instead of 0.1, which let the estimate climb sooner; 4.78 s when every repeat had its full
+    // weight).
     println!("declared {:.2} s after the climb began", declared - 42.0);
-    assert!((45.86..46.4).contains(&declared), "{st:?}");
+    assert!((45.86..46.7).contains(&declared), "{st:?}");
     // Every read-out of the run is accounted for once: in the history (taken back) or older
     // (kept, counted beyond the history), the rest excluded on arrival.
     let after = (f.baro_given as f64 - 1.0 - (declared / (4.0 * DT)).floor()) as u64;

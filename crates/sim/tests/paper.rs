@@ -123,29 +123,37 @@ fn barometer_failure_keeps_the_altitude_error_within_the_papers_figure() {
     println!("{st:?}\n{b:?}");
     // The filter (`heli_ekf::baro_watch`) declares a run of identical read-outs stuck when the
     // estimated climb over it passes two 0.84 m steps, or after 90 read-outs in flight (5 s at
-    // 18 Hz) whatever the motion. Here the estimate's climb reaches 1.68 m just after 65 s (it
-    // did at 64.63 s with every repeat weighed 1/k), so the 5 s rule declares it, 2.8 s after the
-    // climb began and 4.95 s (89 read-out intervals) after the run's first read-out.
+    // 18 Hz) whatever the motion. Here the estimate's climb reaches 1.68 m at 64.48 s, 2.5 s
+    // after the climb began and 4.6 s after the run's first read-out, so the motion rule declares
+    // it (with the velocity's process noise at 0.5 m/s/√s instead of 0.1 the estimate climbed
+    // later and the 5 s rule came first, at 64.83 s).
     assert_eq!(b.episodes, 1, "{b:?}");
     let (start, declared) = (
         b.last_run_start_s.expect("run"),
         b.last_declared_s.expect("declared"),
     );
     assert!((62.0..65.0).contains(&declared), "{b:?}");
-    assert!((4.9..5.0).contains(&(declared - start)), "{b:?}");
+    assert!((4.0..4.9).contains(&(declared - start)), "{b:?}");
     // It excludes the read-outs from the declaring one on (to 100 s) and takes back the run's
-    // read-outs still in its 0.6 s history (10: 0.6 s at 18 Hz); the run's 79 older ones had
+    // read-outs still in its 0.6 s history (10: 0.6 s at 18 Hz); the run's 73 older ones had
     // been fused before the history and are kept (the height's variance raised instead).
     assert_eq!(
         (b.excluded, b.taken_back, b.beyond_history),
-        (643, 10, 79),
+        (649, 10, 73),
         "{b:?}"
     );
-    // The measurement layer counts the raw words stuck from the same 90th identical read-out in
-    // flight on: 65 s to 100 s, 633 read-outs (630 at 18 Hz, and the last good read-outs before
-    // 60 s repeated the frozen words already). It passes them on; the filter excludes them.
+    // The measurement layer counts the raw words stuck from their 90th identical read-out in
+    // flight on (its own rule, which knows no motion): 65 s to 100 s, 633 read-outs (630 at
+    // 18 Hz, and the last good read-outs before 60 s repeated the frozen words already). It
+    // passes them on; the filter, declared 89 read-out intervals after the run began less
+    // `declared − start`, excluded those in between as well.
     assert_eq!((st.baro_stuck_episodes, st.baro_stuck), (1, 633), "{st:?}");
-    assert_eq!(b.excluded, b.taken_back + st.baro_stuck, "{b:?} {st:?}");
+    let between = b.excluded - b.taken_back - st.baro_stuck;
+    let expected = (start + 89.0 / 18.0 - declared) * 18.0;
+    assert!(
+        (between as f64 - expected).abs() <= 2.0,
+        "{between} read-outs between the two declarations, {expected:.1} expected: {b:?} {st:?}"
+    );
     // Nothing is lost or counted twice: the same flight with a working barometer (`forward`, the
     // same seed: the same read-out times) gives the filter exactly the read-outs it fused, gated,
     // found invalid or too old here, plus those it excluded as stuck.

@@ -52,6 +52,11 @@ struct Log {
 
 /// The magnetometer's σ in the sensor pass, T (1 mT: 20 times the earth's field).
 const MAG_IGNORED_SIGMA_T: f64 = 1e-3;
+/// The least attitude process noise of the sensor pass's tilt loop, quaternion units /√s: the
+/// value the filter ran at before its process noise was tuned over the simulator's family (at
+/// 0.007, without a magnetometer, the tilt followed the gyros' bias and the soft iron's fit had
+/// 30 of 36 truths inside its intervals, against 36 of 36 at 0.05).
+const TILT_LOOP_ATTITUDE_Q: f64 = 0.05;
 
 /// The servo's time constant the residual's model sees the widths through, s (as the vertical
 /// fit's, `heli_ident::vertical::SERVO_TAU_S`).
@@ -69,8 +74,13 @@ fn log(capture: &PathBuf, settings: &Settings) -> Result<Log, ReplayError> {
     // accelerometers' and the GPS's alone, for the soft iron's fit. With the magnetometer, the
     // filter tilts itself to explain the uncalibrated field's vertical errors, and the soft
     // iron's cross terms vanish into the tilt (measured: they came out near the base's). Its
-    // heading drifts with the gyros, so the other fits take the first loop's attitude.
+    // heading drifts with the gyros, so the other fits take the first loop's attitude. Its
+    // attitude's process noise is the one before the family's tuning (`TILT_LOOP_ATTITUDE_Q`):
+    // without the magnetometer the gyros' bias, which no state holds, would steer the tilt.
     ekf.mag_sigma_t = MAG_IGNORED_SIGMA_T;
+    for i in heli_model::state::Q0..heli_model::state::Q0 + 4 {
+        ekf.q_sigma[i] = ekf.q_sigma[i].max(TILT_LOOP_ATTITUDE_Q);
+    }
     let mut tilt_nav = NavLoop::new(ekf, settings.measure, None).with_pedal(settings.pedal);
     let d = settings.measure.delays;
     let p = settings.ekf.params;
