@@ -123,10 +123,6 @@ struct History {
     frames_lost: u64,
     /// Time of the latest usable GPS solution.
     last_fix_s: Option<f64>,
-    /// The filter's counters (fused, gated) per source at the start of the window, and the share
-    /// gated over the last whole window.
-    window: Option<(f64, [(u64, u64); 6])>,
-    gated_share: [f64; 6],
 }
 
 /// The UDP ground link.
@@ -451,26 +447,6 @@ impl GroundLink {
             }
         }
         let f = nav.filter();
-        // The gated share of each source over windows of 1 s.
-        let counts: [(u64, u64); 6] =
-            core::array::from_fn(|k| f.stats().get(k).map_or((0, 0), |s| (s.fused, s.gated)));
-        match h.window {
-            Some((t0, before)) if input.t_s - t0 >= 1.0 => {
-                h.gated_share = core::array::from_fn(|k| {
-                    let (f1, g1) = counts.get(k).copied().unwrap_or_default();
-                    let (f0, g0) = before.get(k).copied().unwrap_or_default();
-                    let (df, dg) = (f1.saturating_sub(f0), g1.saturating_sub(g0));
-                    if df + dg == 0 {
-                        0.0
-                    } else {
-                        dg as f64 / (df + dg) as f64
-                    }
-                });
-                h.window = Some((input.t_s, counts));
-            }
-            None => h.window = Some((input.t_s, counts)),
-            _ => {}
-        }
         let x = f.state();
         let q = x.quaternion();
         let (roll, pitch, yaw) = q.euler_angles();
@@ -530,7 +506,7 @@ impl GroundLink {
             baro_stuck: f.baro_stuck(),
             gyro_stuck: f.gyro_stuck(),
             gps_lost: h.last_fix_s.is_some_and(|t| input.t_s - t > GPS_LOST_S),
-            gated_share: h.gated_share,
+            test_ratios: *f.test_ratios(),
             frames: h.frames,
             frames_lost: h.frames_lost,
             crc_errors,

@@ -47,6 +47,7 @@ use crate::notch::ImuNotches;
 use crate::process::{
     self, advance, ImuInputNoise, ImuSample, Inputs, Linearisation, ProcessModel,
 };
+pub use crate::ratios::{RatioAid, TestRatios};
 pub use crate::recovery::{AidComplaint, ReinitReason, ReinitStats};
 use crate::recovery::{AidWatch, REINIT_MIN_IMU_SAMPLES};
 use crate::ring::Ring;
@@ -244,6 +245,9 @@ struct Aiding {
     baro_stuck: bool,
     /// The GPS height's offset from the barometric one, learnt ([`GpsVerticalOffset`]).
     gps_down_offset: GpsVerticalOffset,
+    /// Each aid's last tested sample's test ratio ([`crate::ratios`]): written where the gate
+    /// tests, read by nothing in the filter.
+    ratios: TestRatios,
 }
 
 /// The GPS's vertical zero against the barometer's, learnt: the mean of (GPS down − estimated
@@ -411,6 +415,7 @@ impl Filter {
                 baro_fused: false,
                 baro_stuck: false,
                 gps_down_offset: GpsVerticalOffset::default(),
+                ratios: TestRatios::default(),
                 cfg,
             },
         }
@@ -454,6 +459,13 @@ impl Filter {
     /// Counters per source, in [`Source::ALL`] order.
     pub fn stats(&self) -> &[SourceStats; 6] {
         &self.stats
+    }
+
+    /// Each aid's last tested sample's innovation test ratio, as PX4's EKF2 defines it
+    /// ([`crate::ratios`]): above 1, that sample was refused by the gate. After a replay, the
+    /// newest sample's as re-tested against the replayed estimate.
+    pub fn test_ratios(&self) -> &TestRatios {
+        &self.aiding.ratios
     }
 
     /// Whether the gyro is stuck now (its last [`GYRO_STUCK_SAMPLES`] samples were identical): it is
@@ -1491,7 +1503,7 @@ impl Aiding {
     /// The IMU sample as the helicopter model's measurement: the accelerometer, then the gyro
     /// (unless it is stuck).
     fn fuse_imu(
-        &self,
+        &mut self,
         est: &mut Estimate,
         imu: &ImuSample,
         controls: &Controls,
@@ -1514,19 +1526,37 @@ impl Aiding {
     }
 
     fn fuse3(
-        &self,
+        &mut self,
         est: &mut Estimate,
         nu: &Vector3<f64>,
         c: &SMatrix<f64, 3, 23>,
         r: &Vector3<f64>,
         source: Source,
     ) -> Outcome {
-        let out = fuse_buffered(&mut est.x.0, &mut est.p, nu, c, r, self.gate(source, 3));
+        let out = self.fuse_gated(est, nu, c, r, source);
         if matches!(out, Outcome::Fused { .. }) {
             est.x.normalize_quaternion();
             let p = est.p.current_mut();
             project_quaternion(&est.x, p);
             bound_diagonal(p, &self.p_min, &self.p_max);
+        }
+        out
+    }
+
+    /// [`fuse_buffered`] against `source`'s gate, its test ratio recorded: the one place every
+    /// aid's sample meets its gate.
+    fn fuse_gated<const M: usize>(
+        &mut self,
+        est: &mut Estimate,
+        nu: &SVector<f64, M>,
+        c: &SMatrix<f64, M, 23>,
+        r: &SVector<f64, M>,
+        source: Source,
+    ) -> Outcome {
+        let gate = self.gate(source, M);
+        let (out, components) = fuse_buffered(&mut est.x.0, &mut est.p, nu, c, r, gate);
+        if let Some(components) = components {
+            self.ratios.record(source, &components, gate);
         }
         out
     }
@@ -1566,8 +1596,7 @@ impl Aiding {
                 let r = SVector::<f64, 1>::new(
                     self.cfg.baro_sigma_m.powi(2) * (repeats / min).max(1.0),
                 );
-                let gate = self.gate(Source::Baro, 1);
-                let out = fuse_buffered(&mut est.x.0, &mut est.p, &nu, &c, &r, gate);
+                let out = self.fuse_gated(est, &nu, &c, &r, Source::Baro);
                 if matches!(out, Outcome::Fused { .. }) {
                     bound_diagonal(est.p.current_mut(), &self.p_min, &self.p_max);
                     self.baro_fused = true;

@@ -1152,3 +1152,65 @@ fn a_covariance_that_stands_still_is_unhealthy() {
     assert!(!filter.healthy());
     assert!(healthy[still_from..].iter().all(|(p, _)| !p));
 }
+
+/// The filter's test ratio is EKF2's ν² / (G · S) (`crate::ratios`): a barometer read-out k σ of
+/// its innovation from the estimate gives k²/G, fused below the gate and refused (ratio > 1)
+/// beyond it. Twin filters on the same inputs: the one without the read-out shows the estimate
+/// (z, P_zz) the other's read-out meets, at its own step's time.
+#[test]
+fn a_barometer_read_out_k_sigma_off_has_the_test_ratio_k_squared_over_the_gate() {
+    let cfg = EkfConfig {
+        init_samples: 1,
+        ..EkfConfig::paper_defaults(ProcessModel::Kinematic)
+    };
+    let gate = chi2_quantile(1, cfg.gate_probability[Source::Baro.index()]);
+    let g = Parameters::paper_airframe().g;
+    let imu = ImuSample {
+        f_b_mps2: Vector3::new(0.0, 0.0, -g),
+        omega_b_radps: Vector3::zeros(),
+    };
+    for k in [0.5, 2.0, 3.5, 4.0, 6.0] {
+        let (mut a, mut b) = (Filter::new(cfg.clone()), Filter::new(cfg.clone()));
+        assert_eq!(a.test_ratios().get(RatioAid::Baro), None);
+        // 1 s on the gear, read-outs ±5 cm (never a run of identical ones): the zero is their
+        // mean, 0 exactly.
+        for n in 0..76 {
+            let t = n as f64 * DT;
+            let alt = if n % 2 == 0 { 0.05 } else { -0.05 };
+            let aids = [TimedAid {
+                t_s: t,
+                aid: Aid::Baro(alt),
+            }];
+            for f in [&mut a, &mut b] {
+                f.step(t, Controls::default(), true, Some(imu), &aids);
+            }
+        }
+        assert!(a.test_ratios().get(RatioAid::Baro).is_some_and(|r| r < 1.0));
+        // Lifted off (the zero stays): the read-out at this step's time, k σ above the estimate.
+        let t = 76.0 * DT;
+        a.step(t, Controls::default(), false, Some(imu), &[]);
+        let sigma_m = (a.covariance()[(s::Z, s::Z)] + cfg.baro_sigma_m.powi(2)).sqrt();
+        let alt = -a.state().0[s::Z] + k * sigma_m;
+        let before = b.stats()[Source::Baro.index()];
+        let aids = [TimedAid {
+            t_s: t,
+            aid: Aid::Baro(alt),
+        }];
+        b.step(t, Controls::default(), false, Some(imu), &aids);
+        let ratio = b.test_ratios().get(RatioAid::Baro).expect("tested");
+        let expected = k * k / gate;
+        assert!(
+            (ratio - expected).abs() < 1e-9 * expected,
+            "k = {k}: {ratio} against {expected}"
+        );
+        let after = b.stats()[Source::Baro.index()];
+        if expected > 1.0 {
+            assert_eq!(after.gated, before.gated + 1, "k = {k}: refused");
+            assert_eq!(b.state(), a.state(), "a refused read-out changes nothing");
+        } else {
+            assert_eq!(after.fused, before.fused + 1, "k = {k}: fused");
+        }
+        // An output only: the ratio of the twin without the read-out is its last one's.
+        assert!(a.test_ratios().get(RatioAid::Baro).is_some_and(|r| r < 1.0));
+    }
+}

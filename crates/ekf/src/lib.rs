@@ -8,6 +8,7 @@ pub mod geodesy;
 pub mod heading;
 pub mod notch;
 pub mod process;
+pub mod ratios;
 pub mod recovery;
 mod ring;
 pub mod site;

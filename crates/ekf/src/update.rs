@@ -25,6 +25,10 @@
 //! `νᵀ S⁻¹ ν` (from S = L D Lᵀ, whose dₘ are the components' s) compared with the M-degree quantile,
 //! and only then are the components fused.
 //!
+//! The gate also hands back each component's ν_m² / S_mm (S's diagonal, the prior's): what the
+//! filter's test ratios are made of (`crate::filter::TestRatios`). By Cauchy–Schwarz
+//! ν_m² / S_mm ≤ νᵀ S⁻¹ ν, so a component beyond the gate's quantile means a refused sample.
+//!
 //! One scalar component (row c, noise r, P symmetric) is the Joseph form with K a column k:
 //!
 //! ```text
@@ -150,7 +154,7 @@ pub fn fuse<const M: usize>(
 ) -> Outcome {
     // The prior is copied, the posterior written over `p`, and the copy put back unless fused.
     let prior = *p;
-    let out = update(x, &prior, p, nu, c, r, gate);
+    let (out, _) = update(x, &prior, p, nu, c, r, gate);
     if !matches!(out, Outcome::Fused { .. }) {
         *p = prior;
     }
@@ -205,6 +209,8 @@ impl CovPair {
 
 /// [`fuse`] with the covariance in a [`CovPair`]: the posterior is written into the scratch
 /// buffer, which becomes the current one when the measurement is fused. No copy of P is taken.
+/// Also returns each component's ν_m² / S_mm when the gate formed S (fused or gated; `None` when
+/// the measurement was refused before: non-finite inputs, S not positive definite).
 pub fn fuse_buffered<const M: usize>(
     x: &mut Vector,
     p: &mut CovPair,
@@ -212,18 +218,19 @@ pub fn fuse_buffered<const M: usize>(
     c: &SMatrix<f64, M, N>,
     r: &SVector<f64, M>,
     gate: f64,
-) -> Outcome {
+) -> (Outcome, Option<SVector<f64, M>>) {
     let (prior, posterior) = p.split();
-    let out = update(x, prior, posterior, nu, c, r, gate);
+    let (out, components) = update(x, prior, posterior, nu, c, r, gate);
     if matches!(out, Outcome::Fused { .. }) {
         p.current ^= 1;
     }
-    out
+    (out, components)
 }
 
 /// The update of [`fuse`] from `prior` into `posterior`: `prior` is only read; `posterior` is
 /// wholly written when the measurement is fused, and may be partly written otherwise. `x` is
-/// restored on anything but `Fused`.
+/// restored on anything but `Fused`. With the outcome, each component's ν_m² / S_mm once S is
+/// formed and positive definite.
 fn update<const M: usize>(
     x: &mut Vector,
     prior: &Cov,
@@ -232,9 +239,9 @@ fn update<const M: usize>(
     c: &SMatrix<f64, M, N>,
     r: &SVector<f64, M>,
     gate: f64,
-) -> Outcome {
+) -> (Outcome, Option<SVector<f64, M>>) {
     if !(all_finite(nu.as_slice()) && all_finite(c.as_slice()) && all_finite(r.as_slice())) {
-        return Outcome::Invalid;
+        return (Outcome::Invalid, None);
     }
     let rows: [SparseRow; M] = core::array::from_fn(|m| SparseRow::new(c, m));
     // The gate on the whole vector: S = C P Cᵀ + R over C's non-zero columns.
@@ -243,18 +250,20 @@ fn update<const M: usize>(
         rows[m.max(n)].dot(&pct[m.min(n)]) + if m == n { r[m] } else { 0.0 }
     });
     let Some(nis) = normalised_innovation_squared(&s, nu) else {
-        return Outcome::Invalid;
+        return (Outcome::Invalid, None);
     };
+    // S positive definite: every S_mm > 0.
+    let components = Some(SVector::<f64, M>::from_fn(|m, _| nu[m] * nu[m] / s[(m, m)]));
     if nis > gate {
-        return Outcome::Gated { nis };
+        return (Outcome::Gated { nis }, components);
     }
     // The prior stays as it is: nothing to restore if a component or the result is unusable.
     let x0 = *x;
     if sequential(x, prior, posterior, &x0, &rows, &pct[0], nu, r) {
-        Outcome::Fused { nis }
+        (Outcome::Fused { nis }, components)
     } else {
         *x = x0;
-        Outcome::Invalid
+        (Outcome::Invalid, None)
     }
 }
 
@@ -880,6 +889,47 @@ pub(crate) mod tests {
         assert_eq!(p[(4, 4)], 4.0, "uncorrelated states untouched");
     }
 
+    /// The components' ν_m² / S_mm come with the outcome, gated or fused: for a scalar the NIS
+    /// itself; for a vector never above it (Cauchy–Schwarz: what makes a test ratio above 1 a
+    /// refused sample), on random SPD P and correlated S.
+    #[test]
+    fn each_components_normalised_innovation_comes_with_the_outcome_and_bounds_the_nis() {
+        let mut pair = CovPair::new(Cov::identity() * 4.0);
+        let mut x = Vector::zeros();
+        let (out, components) = fuse_buffered(
+            &mut x,
+            &mut pair,
+            &Vector1::new(2.0),
+            &scalar_c(3),
+            &Vector1::new(1.0),
+            0.5,
+        );
+        assert_eq!(out, Outcome::Gated { nis: 0.8 });
+        assert_eq!(components, Some(Vector1::new(0.8)));
+        let mut rng = Rng(5);
+        for _ in 0..200 {
+            let (p0, c, r, nu, x0) = random_case::<3>(&mut rng, &[0, 1, 2, 6, 7, 8, 9]);
+            let (mut x, mut pair) = (x0, CovPair::new(p0));
+            let (out, components) = fuse_buffered(&mut x, &mut pair, &nu, &c, &r, f64::INFINITY);
+            let (Outcome::Fused { nis }, Some(components)) = (out, components) else {
+                panic!("{out:?}");
+            };
+            let s = c * p0 * c.transpose() + SMatrix::<f64, 3, 3>::from_diagonal(&r);
+            for m in 0..3 {
+                let expected = nu[m] * nu[m] / s[(m, m)];
+                assert!((components[m] - expected).abs() <= 1e-12 * expected.max(1e-300));
+                assert!(components[m] <= nis * (1.0 + 1e-12), "{components} {nis}");
+            }
+        }
+        let (p0, c, r, _, x0) = random_case::<3>(&mut rng, &[0, 1, 2]);
+        let nan = SVector::<f64, 3>::new(f64::NAN, 0.0, 0.0);
+        let (mut x, mut pair) = (x0, CovPair::new(p0));
+        assert_eq!(
+            fuse_buffered(&mut x, &mut pair, &nan, &c, &r, 1.0),
+            (Outcome::Invalid, None)
+        );
+    }
+
     #[test]
     fn correlated_states_are_corrected_through_the_covariance() {
         let mut x = Vector::zeros();
@@ -927,7 +977,7 @@ pub(crate) mod tests {
             let (mut x, mut p) = (x0, p0);
             let (mut xb, mut pair) = (x0, CovPair::new(p0));
             let a = fuse(&mut x, &mut p, &nu, &c, &r, f64::INFINITY);
-            let b = fuse_buffered(&mut xb, &mut pair, &nu, &c, &r, f64::INFINITY);
+            let b = fuse_buffered(&mut xb, &mut pair, &nu, &c, &r, f64::INFINITY).0;
             assert!(matches!(a, Outcome::Fused { .. }));
             assert_eq!((a, x), (b, xb));
             assert_eq!(
@@ -938,7 +988,7 @@ pub(crate) mod tests {
             // The next update reads the posterior: the buffers swapped roles.
             let (mut x2, mut p2) = (x, p);
             let a = fuse(&mut x2, &mut p2, &nu, &c, &r, f64::INFINITY);
-            let b = fuse_buffered(&mut xb, &mut pair, &nu, &c, &r, f64::INFINITY);
+            let b = fuse_buffered(&mut xb, &mut pair, &nu, &c, &r, f64::INFINITY).0;
             assert_eq!((a, x2), (b, xb));
             assert_eq!(bits(&p2), bits(pair.current()));
         }
@@ -952,7 +1002,7 @@ pub(crate) mod tests {
         let before = bits(pair.current());
         assert_eq!(
             fuse_buffered(&mut x, &mut pair, &nu, &c, &r, f64::INFINITY),
-            Outcome::Invalid
+            (Outcome::Invalid, None)
         );
         assert_eq!(bits(pair.current()), before);
         assert_eq!(x, x0);

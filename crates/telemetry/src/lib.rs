@@ -26,6 +26,7 @@ mod snapshot;
 use std::collections::VecDeque;
 
 use heli_config::{DaemonConfig, Tunable, TELEMETRY_STREAMS};
+use heli_ekf::ratios::RatioAid;
 use mavlink::dialects::common::{self as m, MavMessage};
 use mavlink::MavHeader;
 
@@ -921,15 +922,17 @@ fn estimator_status(s: &Snapshot, us: u64) -> MavMessage {
     if s.gyro_stuck {
         flags |= E::ESTIMATOR_ACCEL_ERROR;
     }
-    let g = s.gated_share;
     let f = |v: f64| v as f32;
+    // 0 for an aid not tested yet (what EKF2 sends before its first sample).
+    let ratio = |aid: RatioAid| f(s.test_ratios.get(aid).unwrap_or(0.0));
     let horizontal = s.sigma_position_m[0].hypot(s.sigma_position_m[1]);
     MavMessage::ESTIMATOR_STATUS(m::ESTIMATOR_STATUS_DATA {
         time_usec: us,
-        vel_ratio: f(g[5]),
-        pos_horiz_ratio: f(g[4]),
-        pos_vert_ratio: f(g[3]),
-        mag_ratio: f(g[2]),
+        vel_ratio: ratio(RatioAid::GpsVel),
+        pos_horiz_ratio: ratio(RatioAid::GpsPosHorizontal),
+        // Both height aids are fused: the worse of the two.
+        pos_vert_ratio: ratio(RatioAid::Baro).max(ratio(RatioAid::GpsPosVertical)),
+        mag_ratio: ratio(RatioAid::Mag),
         hagl_ratio: 0.0,
         tas_ratio: 0.0,
         pos_horiz_accuracy: f(horizontal),

@@ -1,5 +1,7 @@
 //! What the nav loop knows after one frame, as plain data: the only input of the messages.
 
+use heli_ekf::ratios::TestRatios;
+
 /// Who commands the servos, as the MCU reports it (the pilot's switch) or as the daemon asks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FlightMode {
@@ -127,10 +129,9 @@ pub struct Snapshot {
     pub gyro_stuck: bool,
     /// No usable GPS solution for the loss timeout (`GPS_LOST_S`).
     pub gps_lost: bool,
-    /// Gated share of each source's samples over the last second (accel, gyro, mag, baro, GPS
-    /// position, GPS velocity): what ESTIMATOR_STATUS carries as test ratios (the filter counts
-    /// gated samples; it keeps no innovation ratios).
-    pub gated_share: [f64; 6],
+    /// The filter's innovation test ratios, each aid's last tested sample's
+    /// (`heli_ekf::filter::Filter::test_ratios`): what ESTIMATOR_STATUS carries.
+    pub test_ratios: TestRatios,
     /// Frames received and frames lost (sequence gaps) since the start.
     pub frames: u64,
     /// Frames lost (sequence gaps, CRC errors) since the start.

@@ -149,6 +149,50 @@ fn every_stream_round_trips_with_the_snapshots_values() {
     }
 }
 
+/// ESTIMATOR_STATUS carries the filter's test ratios: each aid's, the vertical one the worse of
+/// the barometer's and the GPS's, 0 for an aid not tested yet.
+#[test]
+fn estimator_status_carries_the_filters_test_ratios() {
+    use heli_ekf::ratios::{RatioAid as A, TestRatios};
+    let status = |ratios: TestRatios| {
+        let mut t = telemetry();
+        let s = Snapshot {
+            test_ratios: ratios,
+            ..hovering(1.0)
+        };
+        tick(&mut t, &s)
+            .into_iter()
+            .find_map(|m| match m {
+                MavMessage::ESTIMATOR_STATUS(e) => Some(e),
+                _ => None,
+            })
+            .expect("ESTIMATOR_STATUS")
+    };
+    let e = status(
+        TestRatios::default()
+            .with(A::GpsPosHorizontal, 0.25)
+            .with(A::GpsPosVertical, 0.5)
+            .with(A::GpsVel, 1.5)
+            .with(A::Baro, 0.125)
+            .with(A::Mag, 0.75),
+    );
+    let got = (
+        e.pos_horiz_ratio,
+        e.pos_vert_ratio,
+        e.vel_ratio,
+        e.mag_ratio,
+    );
+    assert_eq!(got, (0.25, 0.5, 1.5, 0.75));
+    let e = status(TestRatios::default().with(A::Baro, 2.0));
+    let got = (
+        e.pos_horiz_ratio,
+        e.pos_vert_ratio,
+        e.vel_ratio,
+        e.mag_ratio,
+    );
+    assert_eq!(got, (0.0, 2.0, 0.0, 0.0));
+}
+
 #[test]
 fn each_stream_keeps_its_rate_on_frames_at_75_hz() {
     let mut t = telemetry();
