@@ -2,7 +2,7 @@
 //! frame. `nav-daemon run`, `nav-daemon replay` and the simulator all drive this same code; it does
 //! no I/O, and once the filter's history is full it allocates nothing (`tests/no_alloc.rs` counts).
 
-use heli_ekf::filter::{EkfConfig, Filter};
+use heli_ekf::filter::{EkfConfig, Filter, TuneError};
 use heli_model::state::{self as s, State23};
 use heli_model::{Controls, Parameters};
 use heli_protocol::{CommandFrame, Mode, SensorFrame, SERVO_CHANNELS};
@@ -109,6 +109,12 @@ impl NavLoop {
     /// The filter.
     pub fn filter(&self) -> &Filter {
         &self.filter
+    }
+
+    /// Takes `ekf`'s gates and notches into the running filter (a ground station's change),
+    /// whole or not at all ([`Filter::retune`]); the rest of `ekf` is not read.
+    pub fn retune_estimator(&mut self, ekf: &EkfConfig) -> Result<(), TuneError> {
+        self.filter.retune(&ekf.gate_probability, &ekf.notches)
     }
 
     /// The measurement layer.

@@ -155,6 +155,12 @@ impl Vehicle for Retune<'_> {
             None => Err("no autopilot".to_owned()),
         }
     }
+
+    fn apply_estimator(&mut self, config: &DaemonConfig) -> Result<(), String> {
+        self.nav
+            .retune_estimator(&config.ekf)
+            .map_err(|e| e.to_string())
+    }
 }
 
 impl GroundLink {

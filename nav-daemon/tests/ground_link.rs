@@ -124,3 +124,75 @@ fn udpout_hears_only_its_ground_station() {
     }
     assert_eq!(link.stats().foreign, 1, "{}", link.stats());
 }
+
+/// A ground station's PARAM_SET of a gate and of the notch reaches the running filter (its
+/// tuning is the new one), and a refused change (a notch wider than half the IMU rate) leaves it.
+#[test]
+fn a_gate_and_the_notch_set_from_the_ground_retune_the_running_filter() {
+    use mavlink::dialects::common::{self as m, MavMessage};
+    let ground = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    let port = ground.local_addr().expect("addr").port();
+    let endpoint = Endpoint::parse(&format!("udpout:127.0.0.1:{port}")).expect("endpoint");
+    let mut link = GroundLink::open(&endpoint, shipped_tunable()).expect("open");
+    let board = link.local_addr().expect("board");
+    let s = nav_daemon::settings::shipped();
+    let mut nav = NavLoop::new(s.ekf.clone(), s.measure, None);
+    let frames: Vec<SensorFrame> = StreamDecoder::<SensorFrame>::new()
+        .feed(SAMPLE)
+        .filter_map(Result::ok)
+        .collect();
+    let param_set = |name: &str, value: f32| {
+        let mut buf = Vec::new();
+        let header = mavlink::MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        let msg = MavMessage::PARAM_SET(m::PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: m::MavParamType::MAV_PARAM_TYPE_REAL32,
+        });
+        mavlink::write_v2_msg(&mut buf, header, &msg).expect("encode");
+        ground.send_to(&buf, board).expect("send");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut frames = frames.iter();
+    // Frames until the link has taken `messages` from the ground in all (a datagram on the
+    // loopback can take a while on a loaded machine), at most 100.
+    let mut run_until = |nav: &mut NavLoop, messages: u64| {
+        for frame in frames.by_ref().take(100) {
+            let outcome = nav.on_frame(frame);
+            link.on_frame(nav, frame, &outcome, 0);
+            if link.stats().telemetry.received >= messages {
+                return link.stats().telemetry;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        panic!("the ground's messages never arrived: {}", link.stats());
+    };
+    run_until(&mut nav, 0);
+    assert_eq!(nav.filter().tuning().0, &s.ekf.gate_probability);
+    param_set("EKF_GATE_BARO", 0.999);
+    param_set("IMU_NF0_FRQ", 30.0);
+    run_until(&mut nav, 2);
+    let (gates, notches) = nav.filter().tuning();
+    assert_eq!(gates[3], 0.999);
+    assert_eq!(
+        gates[4], s.ekf.gate_probability[4],
+        "the others as they were"
+    );
+    assert_eq!(notches[0].centre_hz, 30.0);
+    assert_eq!(notches[0].bandwidth_hz, s.ekf.notches[0].bandwidth_hz);
+    param_set("IMU_NF0_BW", 40.0);
+    let stats = run_until(&mut nav, 3);
+    assert_eq!(nav.filter().tuning().1[0].bandwidth_hz, 4.0, "refused");
+    assert_eq!((stats.params_set, stats.refused), (2, 1), "{stats:?}");
+    // The filter runs on with the new gate and notch.
+    for frame in frames.take(50) {
+        nav.on_frame(frame);
+    }
+    assert!(nav.filter().state().0.iter().all(|v| v.is_finite()));
+}

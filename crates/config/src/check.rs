@@ -17,8 +17,9 @@ pub(crate) enum Rule {
     NonNegative,
     /// In [lo, hi].
     Range(f64, f64),
-    /// A gate's probability: from 0.5 (a gate rejecting half of good data is no gate) to
-    /// 1 − 10⁻⁹ (beyond it the χ² quantile accepts anything).
+    /// A gate's probability: the filter's own [`heli_ekf::filter::GATE_PROBABILITY`], from 0.5 (a
+    /// gate rejecting half of good data is no gate) to 1 − 10⁻⁹ (beyond it the χ² quantile
+    /// accepts anything).
     Probability,
     /// Either sign, its magnitude in [lo, hi] (a gain whose sign is the airframe's convention and
     /// whose zero would leave a channel dead).
@@ -50,7 +51,10 @@ impl Num {
             Rule::Positive => format!("a positive number{of}"),
             Rule::NonNegative => format!("a non-negative number{of}"),
             Rule::Range(lo, hi) => format!("a number{of} from {} to {}", short(lo), short(hi)),
-            Rule::Probability => "a probability from 0.5 to 0.999999999".to_owned(),
+            Rule::Probability => {
+                let r = heli_ekf::filter::GATE_PROBABILITY;
+                format!("a probability from {} to {}", r.start(), r.end())
+            }
             Rule::Magnitude(lo, hi) => {
                 format!(
                     "a number{of} of either sign, its magnitude from {} to {}",
@@ -68,7 +72,7 @@ impl Num {
                 Rule::Positive => v > 0.0,
                 Rule::NonNegative => v >= 0.0,
                 Rule::Range(lo, hi) => (lo..=hi).contains(&v),
-                Rule::Probability => (0.5..=0.999_999_999).contains(&v),
+                Rule::Probability => heli_ekf::filter::GATE_PROBABILITY.contains(&v),
                 Rule::Magnitude(lo, hi) => (lo..=hi).contains(&v.abs()),
             }
     }

@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use heli_ekf::aids::Source;
-use heli_ekf::filter::{EkfConfig, MagReference, NotchConfig};
+use heli_ekf::filter::{EkfConfig, MagReference, NotchConfig, NOTCH_BANDWIDTH_HZ, NOTCH_CENTRE_HZ};
 use heli_ekf::process::{ImuInputNoise, ProcessModel};
 use heli_model::controls::THROTTLE;
 use heli_model::state as s;
@@ -734,12 +734,14 @@ fn imu(cx: Ctx<'_>, m: Option<&raw::RawImu>, ekf: &mut EkfConfig) -> R<(GainScal
         let mut notches = Vec::with_capacity(list.len());
         for (i, n) in list.iter().enumerate() {
             let key = |k: &str| format!("imu.notches[{i}].{k}");
+            // The filter's own ranges: what it takes at a live retune too.
+            let (c, b) = (NOTCH_CENTRE_HZ, NOTCH_BANDWIDTH_HZ);
             let centre_hz = cx.req_number(
                 &key("centre_hz"),
                 &n.centre_hz,
-                num(Rule::Range(0.5, 1000.0), unit::HZ),
+                num(Rule::Range(*c.start(), *c.end()), unit::HZ),
             )?;
-            let bw = num(Rule::Range(0.1, 1000.0), unit::HZ);
+            let bw = num(Rule::Range(*b.start(), *b.end()), unit::HZ);
             let bandwidth_hz = cx.req_number(&key("bandwidth_hz"), &n.bandwidth_hz, bw)?;
             if bandwidth_hz >= nyquist {
                 return Err(cx.invalid(

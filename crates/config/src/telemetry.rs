@@ -414,16 +414,20 @@ fn lookup<'a>(table: &'a toml::Table, key: &str) -> Option<&'a Value> {
 }
 
 /// Sets a number at a dotted key, creating the tables on its way (a key the file leaves at its
-/// default); an array element must exist. `None`: the path crosses a value that is not a table.
+/// default); an array element must exist, a table's in an array of tables too
+/// (`imu.notches[0].centre_hz`). `None`: the path crosses a value that is not a table.
 fn set(table: &mut toml::Table, key: &str, value: f64) -> Option<()> {
     let parts: Vec<&str> = key.split('.').collect();
     let (last, tables) = parts.split_last()?;
     let mut t = table;
     for part in tables {
-        t = t
-            .entry((*part).to_owned())
-            .or_insert_with(|| Value::Table(toml::Table::new()))
-            .as_table_mut()?;
+        t = match split_index(part) {
+            (name, Some(i)) => t.get_mut(name)?.as_array_mut()?.get_mut(i)?,
+            (name, None) => t
+                .entry(name.to_owned())
+                .or_insert_with(|| Value::Table(toml::Table::new())),
+        }
+        .as_table_mut()?;
     }
     let (name, index) = split_index(last);
     match index {
@@ -622,6 +626,20 @@ mod tests {
             .with_numbers(&[("telemetry.rates_hz.attitude", -1.0)])
             .is_err());
         assert!(t.with_numbers(&[("control.nonsense", 1.0)]).is_err());
+        // An entry of an array of tables: the notch the file has, by the loader's rule (below
+        // half the IMU rate); a notch it does not have is no key.
+        let n = t
+            .with_numbers(&[("imu.notches[0].centre_hz", 30.0)])
+            .expect("notch");
+        assert_eq!(n.config.ekf.notches[0].centre_hz, 30.0);
+        let e = t
+            .with_numbers(&[("imu.notches[0].bandwidth_hz", 40.0)])
+            .expect_err("above Nyquist");
+        assert_eq!(e.key(), Some("imu.notches[0].bandwidth_hz"), "{e}");
+        let e = t
+            .with_numbers(&[("imu.notches[1].centre_hz", 30.0)])
+            .expect_err("no second notch");
+        assert!(matches!(e, ConfigError::UnknownKey { .. }), "{e}");
         // Written back, it loads to the same configuration.
         let again = Tunable::parse_str(&ok.to_toml_string(), Path::new("y.toml")).expect("reloads");
         assert_eq!(again.config.control, ok.config.control);

@@ -57,6 +57,88 @@ use crate::update::{
     CovPair, Outcome, Vector,
 };
 
+/// Gate probabilities the filter takes (the configuration loader's rule for `[gates]` too): from
+/// 0.5 (a gate that refuses half of good data is no gate) to 1 − 10⁻⁹ (beyond it the χ² quantile
+/// accepts anything).
+pub const GATE_PROBABILITY: core::ops::RangeInclusive<f64> = 0.5..=0.999_999_999;
+/// Notch centres the filter takes, Hz (the loader's rule for `imu.notches[i].centre_hz`).
+pub const NOTCH_CENTRE_HZ: core::ops::RangeInclusive<f64> = 0.5..=1000.0;
+/// Notch −3 dB bandwidths the filter takes, Hz (the loader's rule for
+/// `imu.notches[i].bandwidth_hz`), and below half the IMU rate.
+pub const NOTCH_BANDWIDTH_HZ: core::ops::RangeInclusive<f64> = 0.1..=1000.0;
+
+/// Why [`Filter::retune`] refused (and changed nothing).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TuneError {
+    /// A gate's probability outside [`GATE_PROBABILITY`] (or not finite).
+    Gate {
+        /// Whose gate.
+        source: Source,
+        /// The probability given.
+        probability: f64,
+    },
+    /// Not as many notches as the filter runs: a retune moves them, it neither adds nor removes.
+    NotchCount {
+        /// Notches the filter runs.
+        running: usize,
+        /// Notches given.
+        given: usize,
+    },
+    /// A notch's centre outside [`NOTCH_CENTRE_HZ`].
+    NotchCentre {
+        /// Which notch.
+        index: usize,
+        /// The centre given, Hz.
+        centre_hz: f64,
+    },
+    /// A notch's bandwidth outside [`NOTCH_BANDWIDTH_HZ`] or not below half the IMU rate.
+    NotchBandwidth {
+        /// Which notch.
+        index: usize,
+        /// The bandwidth given, Hz.
+        bandwidth_hz: f64,
+        /// Half the IMU rate, Hz.
+        nyquist_hz: f64,
+    },
+}
+
+impl core::fmt::Display for TuneError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let range = |r: &core::ops::RangeInclusive<f64>| format!("{} to {}", r.start(), r.end());
+        match *self {
+            Self::Gate {
+                source,
+                probability,
+            } => write!(
+                f,
+                "gate {}: {probability} is not a probability from {}",
+                source.name(),
+                range(&GATE_PROBABILITY)
+            ),
+            Self::NotchCount { running, given } => write!(
+                f,
+                "{given} notches given, the filter runs {running} (a retune moves notches, it neither adds nor removes one)"
+            ),
+            Self::NotchCentre { index, centre_hz } => write!(
+                f,
+                "notch {index}: centre {centre_hz} Hz is not from {} Hz",
+                range(&NOTCH_CENTRE_HZ)
+            ),
+            Self::NotchBandwidth {
+                index,
+                bandwidth_hz,
+                nyquist_hz,
+            } => write!(
+                f,
+                "notch {index}: bandwidth {bandwidth_hz} Hz is not from {} Hz and below {nyquist_hz} Hz",
+                range(&NOTCH_BANDWIDTH_HZ)
+            ),
+        }
+    }
+}
+
+impl std::error::Error for TuneError {}
+
 /// A notch on the IMU channels.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NotchConfig {
@@ -519,6 +601,66 @@ impl Filter {
             self.replay_from(k);
         }
         self.baro_stuck_stats.taken_back - before
+    }
+
+    /// Takes new innovation gates (χ² probability per source, [`Source::ALL`] order) and moves
+    /// the IMU notches (as many as it runs, in order) while it runs: both checked first, as the
+    /// configuration loader checks them ([`GATE_PROBABILITY`], [`NOTCH_CENTRE_HZ`],
+    /// [`NOTCH_BANDWIDTH_HZ`]), then both taken, or nothing and why. The next sample meets the new
+    /// gate; the notches keep their past samples ([`crate::notch::Notch::retuned`]). Allocates
+    /// nothing. Samples already in the history keep the outcome of their last test until a
+    /// replay tests them again.
+    pub fn retune(
+        &mut self,
+        gate_probability: &[f64; 6],
+        notches: &[NotchConfig],
+    ) -> Result<(), TuneError> {
+        for (source, &probability) in Source::ALL.iter().zip(gate_probability) {
+            if !GATE_PROBABILITY.contains(&probability) {
+                return Err(TuneError::Gate {
+                    source: *source,
+                    probability,
+                });
+            }
+        }
+        let running = self.notches.len();
+        if notches.len() != running {
+            return Err(TuneError::NotchCount {
+                running,
+                given: notches.len(),
+            });
+        }
+        let rate_hz = self.aiding.cfg.imu_rate_hz;
+        let nyquist_hz = rate_hz / 2.0;
+        for (index, n) in notches.iter().enumerate() {
+            if !NOTCH_CENTRE_HZ.contains(&n.centre_hz) {
+                return Err(TuneError::NotchCentre {
+                    index,
+                    centre_hz: n.centre_hz,
+                });
+            }
+            if !(NOTCH_BANDWIDTH_HZ.contains(&n.bandwidth_hz) && n.bandwidth_hz < nyquist_hz) {
+                return Err(TuneError::NotchBandwidth {
+                    index,
+                    bandwidth_hz: n.bandwidth_hz,
+                    nyquist_hz,
+                });
+            }
+        }
+        // Checked: both taken (the counts are equal, so neither can refuse now).
+        let cfg = &mut self.aiding.cfg;
+        cfg.gate_probability = *gate_probability;
+        if self.notches.retune(notches, rate_hz) && cfg.notches.len() == notches.len() {
+            cfg.notches.copy_from_slice(notches);
+        }
+        Ok(())
+    }
+
+    /// The gates and notches in force ([`Self::retune`] changes them; the rest of the
+    /// configuration is the one the filter was made with).
+    pub fn tuning(&self) -> (&[f64; 6], &[NotchConfig]) {
+        let cfg = &self.aiding.cfg;
+        (&cfg.gate_probability, &cfg.notches)
     }
 
     /// Times A = ∂F/∂X has been evaluated: once per integrated IMU interval (an interval split by

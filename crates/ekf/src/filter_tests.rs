@@ -1153,10 +1153,55 @@ fn a_covariance_that_stands_still_is_unhealthy() {
     assert!(healthy[still_from..].iter().all(|(p, _)| !p));
 }
 
+/// Twin filters on the same inputs, `prepare` applied to both after 1 s on the gear (read-outs
+/// ±5 cm, never a run of identical ones: the zero is their mean, 0 exactly): then, lifted off (the
+/// zero stays), the second gets a barometer read-out at its step's own time k σ above the estimate
+/// that the first, without it, shows (σ² = P_zz + R). Returns the second filter's barometer test
+/// ratio, whether the read-out was refused, and whether the states then differ.
+fn baro_k_sigma_off(cfg: &EkfConfig, k: f64, prepare: impl Fn(&mut Filter)) -> (f64, bool, bool) {
+    let g = Parameters::paper_airframe().g;
+    let imu = ImuSample {
+        f_b_mps2: Vector3::new(0.0, 0.0, -g),
+        omega_b_radps: Vector3::zeros(),
+    };
+    let (mut a, mut b) = (Filter::new(cfg.clone()), Filter::new(cfg.clone()));
+    assert_eq!(a.test_ratios().get(RatioAid::Baro), None);
+    for n in 0..76 {
+        let t = n as f64 * DT;
+        let alt = if n % 2 == 0 { 0.05 } else { -0.05 };
+        let aids = [TimedAid {
+            t_s: t,
+            aid: Aid::Baro(alt),
+        }];
+        for f in [&mut a, &mut b] {
+            f.step(t, Controls::default(), true, Some(imu), &aids);
+        }
+    }
+    assert!(a.test_ratios().get(RatioAid::Baro).is_some_and(|r| r < 1.0));
+    prepare(&mut a);
+    prepare(&mut b);
+    let t = 76.0 * DT;
+    a.step(t, Controls::default(), false, Some(imu), &[]);
+    let sigma_m = (a.covariance()[(s::Z, s::Z)] + cfg.baro_sigma_m.powi(2)).sqrt();
+    let alt = -a.state().0[s::Z] + k * sigma_m;
+    let before = b.stats()[Source::Baro.index()];
+    let aids = [TimedAid {
+        t_s: t,
+        aid: Aid::Baro(alt),
+    }];
+    b.step(t, Controls::default(), false, Some(imu), &aids);
+    let after = b.stats()[Source::Baro.index()];
+    let refused = after.gated == before.gated + 1;
+    assert!(refused || after.fused == before.fused + 1, "tested");
+    // An output only: the twin without the read-out keeps its last one's.
+    assert!(a.test_ratios().get(RatioAid::Baro).is_some_and(|r| r < 1.0));
+    let ratio = b.test_ratios().get(RatioAid::Baro).expect("tested");
+    (ratio, refused, a.state() != b.state())
+}
+
 /// The filter's test ratio is EKF2's ν² / (G · S) (`crate::ratios`): a barometer read-out k σ of
-/// its innovation from the estimate gives k²/G, fused below the gate and refused (ratio > 1)
-/// beyond it. Twin filters on the same inputs: the one without the read-out shows the estimate
-/// (z, P_zz) the other's read-out meets, at its own step's time.
+/// its innovation from the estimate gives k²/G, fused below the gate and refused (ratio > 1,
+/// nothing changed) beyond it.
 #[test]
 fn a_barometer_read_out_k_sigma_off_has_the_test_ratio_k_squared_over_the_gate() {
     let cfg = EkfConfig {
@@ -1164,53 +1209,77 @@ fn a_barometer_read_out_k_sigma_off_has_the_test_ratio_k_squared_over_the_gate()
         ..EkfConfig::paper_defaults(ProcessModel::Kinematic)
     };
     let gate = chi2_quantile(1, cfg.gate_probability[Source::Baro.index()]);
-    let g = Parameters::paper_airframe().g;
-    let imu = ImuSample {
-        f_b_mps2: Vector3::new(0.0, 0.0, -g),
-        omega_b_radps: Vector3::zeros(),
-    };
     for k in [0.5, 2.0, 3.5, 4.0, 6.0] {
-        let (mut a, mut b) = (Filter::new(cfg.clone()), Filter::new(cfg.clone()));
-        assert_eq!(a.test_ratios().get(RatioAid::Baro), None);
-        // 1 s on the gear, read-outs ±5 cm (never a run of identical ones): the zero is their
-        // mean, 0 exactly.
-        for n in 0..76 {
-            let t = n as f64 * DT;
-            let alt = if n % 2 == 0 { 0.05 } else { -0.05 };
-            let aids = [TimedAid {
-                t_s: t,
-                aid: Aid::Baro(alt),
-            }];
-            for f in [&mut a, &mut b] {
-                f.step(t, Controls::default(), true, Some(imu), &aids);
-            }
-        }
-        assert!(a.test_ratios().get(RatioAid::Baro).is_some_and(|r| r < 1.0));
-        // Lifted off (the zero stays): the read-out at this step's time, k σ above the estimate.
-        let t = 76.0 * DT;
-        a.step(t, Controls::default(), false, Some(imu), &[]);
-        let sigma_m = (a.covariance()[(s::Z, s::Z)] + cfg.baro_sigma_m.powi(2)).sqrt();
-        let alt = -a.state().0[s::Z] + k * sigma_m;
-        let before = b.stats()[Source::Baro.index()];
-        let aids = [TimedAid {
-            t_s: t,
-            aid: Aid::Baro(alt),
-        }];
-        b.step(t, Controls::default(), false, Some(imu), &aids);
-        let ratio = b.test_ratios().get(RatioAid::Baro).expect("tested");
+        let (ratio, refused, moved) = baro_k_sigma_off(&cfg, k, |_| {});
         let expected = k * k / gate;
         assert!(
             (ratio - expected).abs() < 1e-9 * expected,
             "k = {k}: {ratio} against {expected}"
         );
-        let after = b.stats()[Source::Baro.index()];
-        if expected > 1.0 {
-            assert_eq!(after.gated, before.gated + 1, "k = {k}: refused");
-            assert_eq!(b.state(), a.state(), "a refused read-out changes nothing");
-        } else {
-            assert_eq!(after.fused, before.fused + 1, "k = {k}: fused");
-        }
-        // An output only: the ratio of the twin without the read-out is its last one's.
-        assert!(a.test_ratios().get(RatioAid::Baro).is_some_and(|r| r < 1.0));
+        assert_eq!(refused, expected > 1.0, "k = {k}");
+        assert_eq!(
+            moved, !refused,
+            "k = {k}: a refused read-out changes nothing"
+        );
     }
+}
+
+/// A live retune: the next sample meets the new gate (a 3.5σ read-out, fused at 0.9999, refused at
+/// 0.999, its ratio 3.5²/G of the new gate), and a retune with one bad value changes nothing, the
+/// gates included.
+#[test]
+fn a_retune_takes_the_gates_and_notches_whole_or_nothing() {
+    let cfg = EkfConfig {
+        init_samples: 1,
+        ..EkfConfig::paper_defaults(ProcessModel::Kinematic)
+    };
+    let mut gates = cfg.gate_probability;
+    gates[Source::Baro.index()] = 0.999;
+    let moved = [NotchConfig {
+        centre_hz: 30.0,
+        bandwidth_hz: 6.0,
+    }];
+    let k2 = 3.5 * 3.5;
+    let (ratio, refused, _) = baro_k_sigma_off(&cfg, 3.5, |f| {
+        assert_eq!(f.retune(&gates, &moved), Ok(()));
+        assert_eq!(f.tuning(), (&gates, &moved[..]));
+    });
+    assert!(refused, "{ratio}");
+    assert!((ratio - k2 / chi2_quantile(1, 0.999)).abs() < 1e-9);
+    let bad_notch = [NotchConfig {
+        centre_hz: 30.0,
+        bandwidth_hz: 40.0,
+    }];
+    let two = [moved[0], moved[0]];
+    let mut bad_gate = gates;
+    bad_gate[Source::Mag.index()] = 1.0;
+    let (ratio, refused, _) = baro_k_sigma_off(&cfg, 3.5, |f| {
+        let before = (*f.tuning().0, f.tuning().1.to_vec());
+        let nyquist_hz = 37.5;
+        assert_eq!(
+            f.retune(&gates, &bad_notch),
+            Err(TuneError::NotchBandwidth {
+                index: 0,
+                bandwidth_hz: 40.0,
+                nyquist_hz
+            })
+        );
+        assert!(matches!(
+            f.retune(&gates, &two),
+            Err(TuneError::NotchCount {
+                running: 1,
+                given: 2
+            })
+        ));
+        assert!(matches!(
+            f.retune(&bad_gate, &moved),
+            Err(TuneError::Gate {
+                source: Source::Mag,
+                ..
+            })
+        ));
+        assert_eq!((*f.tuning().0, f.tuning().1.to_vec()), before);
+    });
+    assert!(!refused, "the gate stayed at 0.9999");
+    assert!((ratio - k2 / chi2_quantile(1, 0.9999)).abs() < 1e-9);
 }

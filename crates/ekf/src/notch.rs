@@ -45,6 +45,18 @@ impl Notch {
         }
     }
 
+    /// This section moved to `centre_hz` and `bandwidth_hz`, its past samples kept: a live
+    /// retune continues from the signal as it was (a transient of the size of the change, no
+    /// restart from a primed constant).
+    pub fn retuned(&self, centre_hz: f64, bandwidth_hz: f64, sample_hz: f64) -> Self {
+        Self {
+            x: self.x,
+            y: self.y,
+            primed: self.primed,
+            ..Self::new(centre_hz, bandwidth_hz, sample_hz)
+        }
+    }
+
     /// Filters one sample. The first sample primes the state as if the input had always been that
     /// value, so a filter started on a 9.81 m/s² signal does not ring.
     pub fn apply(&mut self, input: f64) -> f64 {
@@ -85,6 +97,31 @@ impl ImuNotches {
             .map(|n| [Notch::new(n.centre_hz, n.bandwidth_hz, sample_hz); 6])
             .collect();
         Self { banks }
+    }
+
+    /// Lines in the bank.
+    pub fn len(&self) -> usize {
+        self.banks.len()
+    }
+
+    /// Whether the bank has no line.
+    pub fn is_empty(&self) -> bool {
+        self.banks.is_empty()
+    }
+
+    /// Each line moved to `lines`' centre and bandwidth (as many, in the same order: a retune
+    /// moves the notches, it neither adds nor removes one, and allocates nothing), its channels'
+    /// past samples kept ([`Notch::retuned`]). `false`, and nothing changed, when the counts differ.
+    pub fn retune(&mut self, lines: &[NotchConfig], sample_hz: f64) -> bool {
+        if lines.len() != self.banks.len() {
+            return false;
+        }
+        for (bank, n) in self.banks.iter_mut().zip(lines) {
+            for section in bank.iter_mut() {
+                *section = section.retuned(n.centre_hz, n.bandwidth_hz, sample_hz);
+            }
+        }
+        true
     }
 
     /// Filters one IMU sample.
@@ -148,6 +185,28 @@ mod tests {
             "bandwidth {} Hz ({below}..{above})",
             above - below
         );
+    }
+
+    /// A retuned bank removes its new line, keeps the number of its lines, and refuses another
+    /// number; the section continues from its past samples (a constant stays that constant).
+    #[test]
+    fn a_retune_moves_the_line_and_keeps_the_past() {
+        let mut n = Notch::new(25.0, 4.0, 75.0);
+        for _ in 0..50 {
+            n.apply(-9.81);
+        }
+        let mut moved = n.retuned(30.0, 4.0, 75.0);
+        assert!((moved.apply(-9.81) + 9.81).abs() < 1e-9, "no restart");
+        assert!(amplitude_after(&mut moved, 30.0, 75.0) < 1e-3);
+        let line = |centre_hz| NotchConfig {
+            centre_hz,
+            bandwidth_hz: 4.0,
+        };
+        let mut bank = ImuNotches::new(&[line(25.0)], 75.0);
+        assert!(!bank.retune(&[line(20.0), line(30.0)], 75.0));
+        assert_eq!(bank, ImuNotches::new(&[line(25.0)], 75.0), "unchanged");
+        assert!(bank.retune(&[line(30.0)], 75.0));
+        assert_eq!(bank, ImuNotches::new(&[line(30.0)], 75.0));
     }
 
     #[test]

@@ -53,6 +53,13 @@ pub trait Vehicle {
     /// Takes `config` (the running one with the ground's change, already checked by the loader's
     /// rules) into the controller: all of it, or nothing and why (a design that fails).
     fn apply(&mut self, config: &DaemonConfig) -> Result<(), String>;
+
+    /// Takes `config`'s gates and notches (`config.ekf`, already checked by the loader's rules)
+    /// into the running filter: all of them, or nothing and why (default: not tunable).
+    fn apply_estimator(&mut self, config: &DaemonConfig) -> Result<(), String> {
+        let _ = config;
+        Err("this vehicle's estimator cannot be retuned".to_owned())
+    }
 }
 
 /// Counters of the telemetry (the daemon's health line and summary print them).
@@ -590,7 +597,8 @@ impl Telemetry {
             }
             MavMessage::PARAM_SET(r) if self.for_us(r.target_system, r.target_component) => {
                 if let Some(k) = params::index_of(r.param_id.to_str().unwrap_or("")) {
-                    let result = self.set_param(k, f64::from(r.param_value), snap, vehicle);
+                    let value = typed_value(r.param_value);
+                    let result = self.set_param(k, value, snap, vehicle);
                     if let Err(why) = result {
                         self.refused(&why);
                     }
@@ -631,7 +639,7 @@ impl Telemetry {
         let Some(p) = PARAMS.get(k) else { return };
         self.outbox
             .push_back(MavMessage::PARAM_VALUE(m::PARAM_VALUE_DATA {
-                param_value: (p.get)(&self.tunable.config) as f32,
+                param_value: p.value(&self.tunable.config) as f32,
                 param_count: PARAMS.len() as u16,
                 param_index: k as u16,
                 param_id: p.name.into(),
@@ -657,7 +665,7 @@ impl Telemetry {
         }
         let new = self
             .tunable
-            .with_numbers(&[(p.key, value)])
+            .with_numbers(&[(&p.key(), value)])
             .map_err(|e| short_error(&e))?;
         self.commit(new, p.kind, vehicle)?;
         self.stats.params_set += 1;
@@ -670,12 +678,17 @@ impl Telemetry {
         kind: ParamKind,
         vehicle: &mut dyn Vehicle,
     ) -> Result<(), String> {
-        if kind != ParamKind::Rate {
-            if self.applied_since_tick {
-                return Err("one controller change per frame: send again".to_owned());
+        match kind {
+            ParamKind::Rate => {}
+            // A few comparisons and the notches' coefficients: no redesign to pace.
+            ParamKind::Estimator => vehicle.apply_estimator(&new.config)?,
+            ParamKind::Controller | ParamKind::HoverPoint => {
+                if self.applied_since_tick {
+                    return Err("one controller change per frame: send again".to_owned());
+                }
+                vehicle.apply(&new.config)?;
+                self.applied_since_tick = true;
             }
-            vehicle.apply(&new.config)?;
-            self.applied_since_tick = true;
         }
         self.tunable = new;
         self.reschedule();
@@ -821,6 +834,14 @@ pub fn clamp_set_point(target: [f64; 3], from: [f64; 3], max_distance_m: f64) ->
         p[2] = p[2].min(-SETPOINT_MIN_HEIGHT_M);
     }
     p
+}
+
+/// The number a user typed, from the REAL32 that carried it: the shortest decimal that is that
+/// REAL32, read as f64 (0.9999 stays 0.9999, not 0.99989998: a gate's probability below 0.9999
+/// takes the 0.999 quantile, `heli_ekf::update::chi2_quantile`). A ground station that sends
+/// back the PARAM_VALUE it was shown therefore changes nothing.
+fn typed_value(v: f32) -> f64 {
+    v.to_string().parse().unwrap_or(f64::from(v))
 }
 
 /// A loader error for a 50-character STATUSTEXT: the key and what was expected (the file's

@@ -11,16 +11,27 @@ fn telemetry() -> Telemetry {
 #[derive(Default)]
 struct Recorder {
     applied: Vec<DaemonConfig>,
+    /// What the estimator was given.
+    estimator: Vec<DaemonConfig>,
     refuse: bool,
+}
+
+/// `config` into `into`, unless the vehicle refuses.
+fn record(refuse: bool, into: &mut Vec<DaemonConfig>, config: &DaemonConfig) -> Result<(), String> {
+    if refuse {
+        return Err("refused".to_owned());
+    }
+    into.push(config.clone());
+    Ok(())
 }
 
 impl Vehicle for Recorder {
     fn apply(&mut self, config: &DaemonConfig) -> Result<(), String> {
-        if self.refuse {
-            return Err("design failed".to_owned());
-        }
-        self.applied.push(config.clone());
-        Ok(())
+        record(self.refuse, &mut self.applied, config)
+    }
+
+    fn apply_estimator(&mut self, config: &DaemonConfig) -> Result<(), String> {
+        record(self.refuse, &mut self.estimator, config)
     }
 }
 
@@ -279,6 +290,57 @@ fn a_bad_value_is_refused_by_the_loaders_rule_and_the_value_stays() {
         param_values(&tick(&mut t, &s)),
         vec![("HOVER_D".to_owned(), -6.0)]
     );
+}
+
+/// The gates and the notch go to the estimator (never the controller), each change checked by the
+/// loader's rule first (a probability of 1.5, a notch wider than half the IMU rate: refused, the
+/// value unchanged), the estimator's refusal leaving the value as it was; a burst is not paced
+/// (no redesign behind it).
+#[test]
+fn the_gates_and_the_notch_are_the_estimators_whole_or_refused() {
+    let mut t = telemetry();
+    let s = hovering(1.0);
+    let mut v = Recorder::default();
+    t.receive(&param_set("EKF_GATE_BARO", 0.99), &s, &mut v);
+    t.receive(&param_set("IMU_NF0_FRQ", 30.0), &s, &mut v);
+    assert_eq!(
+        param_values(&tick(&mut t, &s)),
+        vec![
+            ("EKF_GATE_BARO".to_owned(), 0.99),
+            ("IMU_NF0_FRQ".to_owned(), 30.0)
+        ]
+    );
+    assert!(v.applied.is_empty(), "not the controller's");
+    assert_eq!(v.estimator.len(), 2, "both in one frame");
+    let last = &v.estimator[1].ekf;
+    assert_eq!(
+        last.gate_probability[3], 0.99,
+        "the number typed, not its REAL32"
+    );
+    assert_eq!(last.notches[0].centre_hz, 30.0);
+    for (name, bad, kept) in [("EKF_GATE_GPOS", 1.5, 0.9999), ("IMU_NF0_BW", 40.0, 4.0)] {
+        t.receive(&param_set(name, bad), &s, &mut v);
+        assert_eq!(
+            param_values(&tick(&mut t, &s)),
+            vec![(name.to_owned(), kept as f32)]
+        );
+    }
+    v.refuse = true;
+    t.receive(&param_set("EKF_GATE_MAG", 0.95), &s, &mut v);
+    assert_eq!(
+        param_values(&tick(&mut t, &s)),
+        vec![("EKF_GATE_MAG".to_owned(), 0.9999)]
+    );
+    assert_eq!(v.estimator.len(), 2);
+    assert_eq!(t.stats().refused, 3);
+    assert_eq!(t.tunable().config.ekf.gate_probability[2], 0.9999);
+    // The value shown, sent back: the same configuration (0.9999's REAL32 is 0.99989998, whose
+    // gate would be 0.999's quantile).
+    v.refuse = false;
+    let before = t.tunable().config.clone();
+    t.receive(&param_set("EKF_GATE_MAG", 0.9999), &s, &mut v);
+    tick(&mut t, &s);
+    assert_eq!(t.tunable().config, before);
 }
 
 #[test]
