@@ -117,10 +117,11 @@ pub struct Config {
     pub servo_neutral_us: [u16; SERVO_CHANNELS],
     /// Reported in the mux slot: major << 8 | minor.
     pub firmware_version: u16,
-    /// MAVLink system id of the MCU's own heartbeat: the daemon's (`[telemetry] system_id`), so the
-    /// ground sees one vehicle whoever speaks.
+    /// MAVLink system id of the MCU's own heartbeat until the daemon's relayed stream names its
+    /// own (`[telemetry] system_id`; `radio::HeaderPeek`), so the ground sees one vehicle
+    /// whoever speaks.
     pub radio_system_id: u8,
-    /// MAVLink component id of the MCU's own heartbeat: the daemon's (`[telemetry] component_id`).
+    /// MAVLink component id of the MCU's own heartbeat until the daemon's stream names its own.
     pub radio_component_id: u8,
 }
 

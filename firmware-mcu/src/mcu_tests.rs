@@ -825,3 +825,104 @@ fn the_mcu_heartbeats_at_1_hz_only_while_the_daemon_is_silent() {
     assert_eq!(count, 3, "at once, 1 s and 2 s after");
     assert_eq!(rig.mcu.mode(), Mode::Failsafe);
 }
+
+/// The daemon's stream as the `mavlink` crate writes it: `n` ATTITUDE messages from `sys`/`comp`
+/// whose payloads are all start bytes (0xFDFDFDFD is a finite f32).
+fn daemon_stream(sys: u8, comp: u8, n: u8) -> Vec<u8> {
+    use mavlink::dialects::common::{MavMessage, ATTITUDE_DATA};
+    let fd = f32::from_bits(0xFDFD_FDFD);
+    let mut out = Vec::new();
+    for seq in 0..n {
+        let header = mavlink::MavHeader {
+            system_id: u32::from(sys),
+            component_id: comp,
+            sequence: seq,
+        };
+        let msg = MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: 0xFDFD_FDFD,
+            roll: fd,
+            pitch: fd,
+            yaw: fd,
+            rollspeed: fd,
+            pitchspeed: fd,
+            yawspeed: fd,
+        });
+        mavlink::write_v2_msg(&mut out, header, &msg).expect("encodes");
+    }
+    out
+}
+
+/// The MCU's own heartbeat takes the ids of the daemon's stream from the headers it relays, 1/1
+/// until then: a stream from 42/190, payloads full of start bytes, entered mid-message and with a
+/// DOWNLINK frame lost on the way, names 42/190 and never anything else; the heartbeat once the
+/// daemon is silent carries them, and the bytes are relayed as they came.
+#[test]
+fn the_mcus_heartbeat_takes_the_ids_of_the_daemons_stream() {
+    let mut rig = Rig::new();
+    rig.imu(10_000).expect("frame");
+    let boot = mavlink_messages(&drain_tx(&mut rig));
+    assert_eq!(boot.len(), 1);
+    assert_eq!((boot[0].0.system_id, boot[0].0.component_id), (1, 1));
+    let stream = daemon_stream(42, 190, 30);
+    // Entered 17 bytes into a message; frames of 40 bytes, the fifth corrupted.
+    let mut t_us = 20_000;
+    for (k, piece) in stream[17..].chunks(40).enumerate() {
+        let mut frames = downlink(piece);
+        if k == 4 {
+            frames[6] ^= 0x01;
+        }
+        rig.mcu.on_link_bytes(&frames, t_us);
+        rig.service(t_us); // the main loop: the daemon heard, the MCU's heartbeat re-armed
+        t_us += 100;
+        let ids = rig.mcu.radio().daemon_ids();
+        assert!(
+            ids.is_none() || ids == Some((42, 190)),
+            "{ids:?} after frame {k}"
+        );
+    }
+    assert_eq!(rig.mcu.radio().stats().downlink_errors, 1);
+    assert_eq!(rig.mcu.radio().daemon_ids(), Some((42, 190)));
+    drain_tx(&mut rig);
+    rig.service(t_us + 50_000);
+    let silent = mavlink_messages(&drain_tx(&mut rig));
+    assert_eq!(silent.len(), 1, "the heartbeat");
+    let (h, msg) = &silent[0];
+    assert!(matches!(
+        msg,
+        mavlink::dialects::common::MavMessage::HEARTBEAT(_)
+    ));
+    assert_eq!((h.system_id, h.component_id), (42, 190));
+}
+
+/// The header peek alone: a signed message's 13 signature bytes are skipped (the next start is
+/// where it is), a stream's first message (maybe found by a hunt) is not believed, and a byte
+/// where a start was due sends it hunting again.
+#[test]
+fn the_header_peek_follows_message_boundaries() {
+    let mut peek = radio::HeaderPeek::default();
+    let feed = |peek: &mut radio::HeaderPeek, bytes: &[u8]| -> Vec<(u8, u8)> {
+        bytes.iter().filter_map(|&b| peek.feed(b)).collect()
+    };
+    let mut signed = daemon_stream(7, 9, 1);
+    signed[2] = 0x01;
+    signed.extend_from_slice(&[0xFD; 13]);
+    let mut stream = signed.clone();
+    stream.extend_from_slice(&daemon_stream(42, 190, 2));
+    assert_eq!(feed(&mut peek, &stream), std::vec![(42, 190), (42, 190)]);
+    // After a signed one, framed: believed at once.
+    let mut again = signed;
+    again.extend_from_slice(&daemon_stream(3, 4, 1));
+    assert_eq!(feed(&mut peek, &again), std::vec![(7, 9), (3, 4)]);
+    // A stray byte where a start is due: the next message is found, not believed.
+    let mut stray = std::vec![0x00];
+    stray.extend_from_slice(&daemon_stream(5, 6, 2));
+    assert_eq!(feed(&mut peek, &stray), std::vec![(5, 6)]);
+    // Unknown incompat flags: no MAVLink 2 message.
+    let mut odd = daemon_stream(8, 8, 1);
+    odd[2] = 0x02;
+    peek.lost();
+    let mut s = daemon_stream(1, 2, 1);
+    s.extend_from_slice(&odd);
+    s.extend_from_slice(&daemon_stream(9, 9, 2));
+    assert!(!feed(&mut peek, &s).contains(&(8, 8)));
+}

@@ -4,7 +4,10 @@
 //! to the radio UART's transmit ring undecoded; the radio's received bytes go up in UPLINK frames,
 //! at most one per sensor frame and after it. The one MAVLink message the MCU writes itself is
 //! the HEARTBEAT it sends at 1 Hz while the daemon is silent, so a ground station sees a
-//! helicopter in failsafe (pilot pass-through) rather than a lost link. Nothing here can reach a
+//! helicopter in failsafe (pilot pass-through) rather than a lost link, with the system and
+//! component ids of the daemon's own stream: read from the headers of the messages it relays
+//! ([`HeaderPeek`]: MAVLink 2 header bytes 5 and 6, nothing decoded), the configured ones until a
+//! message has been seen. Nothing here can reach a
 //! command, a sensor frame or the main loop's timing: the rings are bounded, overflow is dropped
 //! and counted, and the uplink is built from whatever is already in the ring.
 
@@ -37,6 +40,70 @@ const BASE_MODE_ARMED: u8 = 0x80;
 const MAV_STATE_CRITICAL: u8 = 5;
 /// Our custom mode for failsafe (crates/telemetry's `FlightMode::Failsafe`).
 const CUSTOM_MODE_FAILSAFE: u32 = 2;
+
+/// MAVLink 2's start byte.
+const MAVLINK2_STX: u8 = 0xFD;
+/// MAVLink 2 incompat_flags: signed (13 signature bytes follow the CRC); the only flag defined.
+const IFLAG_SIGNED: u8 = 0x01;
+/// A MAVLink 2 message's bytes beside its payload: 10 header, 2 CRC.
+const MAVLINK2_OVERHEAD: u16 = 12;
+/// A signature's bytes.
+const MAVLINK2_SIGNATURE: u16 = 13;
+
+/// Where the relayed stream is within its current MAVLink 2 message, to read each message's
+/// system and component ids (header bytes 5 and 6 after the start byte) without decoding it: the
+/// start byte, the payload length (byte 1) and the signed flag (byte 2) give where the next
+/// message starts. A stream entered in the middle (the MCU's boot, a lost DOWNLINK frame, a byte
+/// where a start was due) is hunted for a start byte, and the message found so is not believed
+/// (a 0xFD inside a payload looks like a start): only a message that begins exactly where a whole
+/// one ended gives its ids. No CRC is checked (that needs each message's CRC_EXTRA: decoding);
+/// the link's own CRC has checked every DOWNLINK frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct HeaderPeek {
+    /// Bytes of the current message seen (0: a start is due, or hunted).
+    at: u16,
+    /// The current message's length, start byte to CRC or signature, once its byte 1 is seen.
+    total: u16,
+    /// The current message's system and component ids, once seen.
+    ids: (u8, u8),
+    /// The current message began where a whole one ended.
+    framed: bool,
+}
+
+impl HeaderPeek {
+    /// One relayed byte; the ids of the message it ends, if that message is believed.
+    pub fn feed(&mut self, b: u8) -> Option<(u8, u8)> {
+        match self.at {
+            0 if b != MAVLINK2_STX => {
+                self.framed = false;
+                return None;
+            }
+            1 => self.total = MAVLINK2_OVERHEAD + u16::from(b),
+            2 if b & !IFLAG_SIGNED != 0 => {
+                // No MAVLink 2 message: hunt again (this byte is no start either).
+                self.lost();
+                return None;
+            }
+            2 if b & IFLAG_SIGNED != 0 => self.total += MAVLINK2_SIGNATURE,
+            5 => self.ids.0 = b,
+            6 => self.ids.1 = b,
+            _ => {}
+        }
+        self.at += 1;
+        if self.at < MAVLINK2_OVERHEAD || self.at < self.total {
+            return None;
+        }
+        self.at = 0;
+        let believed = core::mem::replace(&mut self.framed, true);
+        believed.then_some(self.ids)
+    }
+
+    /// Bytes of the stream were lost: hunt for the next start.
+    pub fn lost(&mut self) {
+        self.at = 0;
+        self.framed = false;
+    }
+}
 
 /// CRC-16/MCRF4XX (MAVLink's X.25 checksum: poly 0x1021 reflected, init 0xFFFF, no final XOR),
 /// one byte at a time as the MAVLink reference `crc_accumulate` does.
@@ -122,6 +189,10 @@ pub struct Radio {
     uplink_due: bool,
     next_heartbeat_us: Option<u32>,
     heartbeat_seq: u8,
+    /// The relayed stream's place in its messages.
+    peek: HeaderPeek,
+    /// The daemon's system and component ids, from the last believed message it relayed.
+    daemon_ids: Option<(u8, u8)>,
 }
 
 impl Default for Radio {
@@ -148,7 +219,20 @@ impl Radio {
             uplink_due: false,
             next_heartbeat_us: None,
             heartbeat_seq: 0,
+            peek: HeaderPeek {
+                at: 0,
+                total: 0,
+                ids: (0, 0),
+                framed: false,
+            },
+            daemon_ids: None,
         }
+    }
+
+    /// The daemon's system and component ids as its relayed messages name them (`None`: no
+    /// message believed yet): the MCU's own heartbeat's.
+    pub fn daemon_ids(&self) -> Option<(u8, u8)> {
+        self.daemon_ids
     }
 
     /// The counters.
@@ -159,6 +243,9 @@ impl Radio {
     /// Queues ground-link bytes for the radio; what does not fit is dropped and counted.
     pub(crate) fn relay_down(&mut self, bytes: &[u8]) {
         for &b in bytes {
+            if let Some(ids) = self.peek.feed(b) {
+                self.daemon_ids = Some(ids);
+            }
             if self.tx.push_back(b).is_ok() {
                 self.stats.downlink_bytes = self.stats.downlink_bytes.wrapping_add(1);
             } else {
@@ -168,6 +255,7 @@ impl Radio {
     }
 
     pub(crate) fn note_downlink_error(&mut self) {
+        self.peek.lost();
         self.stats.downlink_errors = self.stats.downlink_errors.wrapping_add(1);
     }
 
@@ -230,8 +318,15 @@ impl Radio {
 
     /// With the daemon silent, the MCU's own heartbeat every [`HEARTBEAT_PERIOD_US`]; a heartbeat
     /// is queued whole or not at all. `silent` false re-arms it for the next silence (first one at
-    /// once).
-    pub(crate) fn heartbeat(&mut self, silent: bool, now_us: u32, ids: (u8, u8), in_air: bool) {
+    /// once). Its ids are the daemon's ([`Self::daemon_ids`]), `default_ids` until it has named
+    /// them.
+    pub(crate) fn heartbeat(
+        &mut self,
+        silent: bool,
+        now_us: u32,
+        default_ids: (u8, u8),
+        in_air: bool,
+    ) {
         if !silent {
             self.next_heartbeat_us = None;
             return;
@@ -248,7 +343,8 @@ impl Radio {
             self.stats.tx_dropped = self.stats.tx_dropped.wrapping_add(HEARTBEAT_LEN as u32);
             return;
         }
-        let hb = encode_heartbeat(ids.0, ids.1, self.heartbeat_seq, in_air);
+        let (sys, comp) = self.daemon_ids.unwrap_or(default_ids);
+        let hb = encode_heartbeat(sys, comp, self.heartbeat_seq, in_air);
         self.heartbeat_seq = self.heartbeat_seq.wrapping_add(1);
         for b in hb {
             let _ = self.tx.push_back(b);

@@ -194,9 +194,9 @@ def param_checks(res, name, gs):
     c = gs.conn
     since = gs.count()
     c.mav.param_request_list_send(1, 1)
-    got = gs.wait(lambda: len(gs.of("PARAM_VALUE", since)) >= 26 and gs.of("PARAM_VALUE", since), 5)
+    got = gs.wait(lambda: len(gs.of("PARAM_VALUE", since)) >= 34 and gs.of("PARAM_VALUE", since), 5)
     values = {m.param_id: m.param_value for _, m in (got or [])}
-    res.check(f"{name}: PARAM_REQUEST_LIST lists the table", len(values) == 26 and values.get("CTL_MAX_TILT") == 20.0,
+    res.check(f"{name}: PARAM_REQUEST_LIST lists the table", len(values) == 34 and values.get("CTL_MAX_TILT") == 20.0,
               f"{len(values)} parameters")
     # A bad value (the loader's rule: max_tilt_deg up to 60 or so) is refused: PARAM_VALUE unchanged.
     since = gs.count()
