@@ -14,19 +14,17 @@
 
 mod common;
 
-use std::io::{Read, Write};
-use std::process::{Command, Stdio};
+use std::io::Read;
 use std::time::{Duration, Instant};
 
-use firmware_mcu::handoff::Producer;
-use firmware_mcu::mcu::{Channels, Config, Mcu, IMU_BUF};
-use heli_protocol::{SensorFrame, StreamDecoder, RADIO_FRAME_MAX};
-use heli_sensors::gx1::Gx1Message0C;
+use common::{write_what_fits, HostMcu, PtyDaemon};
+use heli_protocol::RADIO_FRAME_MAX;
 use mavlink::dialects::common::{self as m, MavMessage};
-use serialport::{SerialPort, TTYPort};
 
-const SAMPLE: &[u8] = include_bytes!("../../tests/data/sample-link.bin");
 const PERIOD_US: u64 = 13_333;
+/// The daemon's MAVLink ids (`[telemetry]`), not the MCU's configured 1/1.
+const SYSTEM_ID: u8 = 7;
+const COMPONENT_ID: u8 = 42;
 
 /// The ground station's parser: MAVLink 2 messages out of a byte stream split anywhere.
 #[derive(Default)]
@@ -67,14 +65,7 @@ impl Ground {
 
 #[test]
 fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
-    let imu: Vec<Gx1Message0C> = StreamDecoder::<SensorFrame>::new()
-        .feed(SAMPLE)
-        .filter_map(Result::ok)
-        .map(|f| Gx1Message0C::decode(&f.imu_message).expect("an IMU message"))
-        .collect();
-    let ch: &'static Channels = Box::leak(Box::new(Channels::new()));
-    let mut imu_producer: Producer<'static, IMU_BUF> = ch.imu.producer().expect("imu producer");
-    let mut mcu = Mcu::new(Config::default());
+    let mut host = HostMcu::new();
 
     // UDP goes to a port of ours, so that no other ground station hears this test.
     let sink = std::net::UdpSocket::bind("127.0.0.1:0").expect("a UDP port");
@@ -84,29 +75,26 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
     std::fs::write(
         &overlay,
         format!(
-            "[telemetry]\nenable = true\nradio = true\nendpoint = \"udpout:127.0.0.1:{}\"\n",
+            "[telemetry]\nenable = true\nradio = true\nsystem_id = {SYSTEM_ID}\ncomponent_id = {COMPONENT_ID}\nendpoint = \"udpout:127.0.0.1:{}\"\n",
             sink.local_addr().expect("addr").port()
         ),
     )
     .expect("overlay");
     let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/paper-heli.toml");
 
-    let (mut master, slave) = TTYPort::pair().expect("a pty pair");
-    master
-        .set_timeout(Duration::from_millis(1))
-        .expect("timeout");
-    let slave_path = slave.name().expect("pty name");
-    let mut daemon = Command::new(env!("CARGO_BIN_EXE_nav-daemon"))
-        .args(["run", "--port", &slave_path, "--baud", "230400"])
-        .args(["--config", shipped, "--config"])
-        .arg(&overlay)
-        .args(["--duration-s", "30"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("nav-daemon starts");
-    let pid = libc::pid_t::try_from(daemon.id()).expect("a pid");
-    std::thread::sleep(Duration::from_millis(500));
+    let PtyDaemon {
+        mut master,
+        child: mut daemon,
+        pid,
+        ..
+    } = PtyDaemon::spawn(&[
+        "--config".as_ref(),
+        shipped.as_ref(),
+        "--config".as_ref(),
+        overlay.as_os_str(),
+        "--duration-s".as_ref(),
+        "30".as_ref(),
+    ]);
 
     // 0-2 s quiet, 2-4 s garbage on the radio, 4.5 s the daemon stopped, 7.5 s the end.
     let (garbage_from, garbage_to) = (2_000_000u64, 4_000_000u64);
@@ -114,7 +102,7 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
     let start = Instant::now();
     let us = |t: Instant| t.duration_since(start).as_micros() as u64;
     let mut ground = Ground::default();
-    let (mut next_frame_us, mut k) = (0u64, 0usize);
+    let mut next_frame_us = 0u64;
     let (mut frames_sent, mut bytes_refused, mut garbage_sent) = (0u64, 0u64, 0u64);
     let mut frames_before_stop = 0u64;
     let mut applied: Vec<u64> = Vec::new();
@@ -129,8 +117,8 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
             let req = MavMessage::COMMAND_LONG(m::COMMAND_LONG_DATA {
                 command: m::MavCmd::MAV_CMD_REQUEST_MESSAGE,
                 param1: 148.0, // AUTOPILOT_VERSION
-                target_system: 1,
-                target_component: 1,
+                target_system: SYSTEM_ID,
+                target_component: COMPONENT_ID,
                 ..m::COMMAND_LONG_DATA::DEFAULT
             });
             let h = mavlink::MavHeader {
@@ -140,7 +128,7 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
             };
             let mut bytes = Vec::new();
             mavlink::write_v2_msg(&mut bytes, h, &req).expect("encodes");
-            mcu.radio().on_rx_bytes(&bytes);
+            host.mcu.radio().on_rx_bytes(&bytes);
         }
         if !stopped && now_us >= stop_at {
             stopped = true;
@@ -150,13 +138,6 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
         if now_us >= next_frame_us {
             next_frame_us += PERIOD_US;
             let t_mcu = now_us as u32;
-            let mut msg = imu[k % imu.len()];
-            k += 1;
-            msg.timer_ticks = (now_us * 10 / 65_536) as u16;
-            for (i, b) in msg.encode().iter().enumerate() {
-                imu_producer.write(i, *b);
-            }
-            imu_producer.publish(31, t_mcu);
             if (garbage_from..garbage_to).contains(&now_us) {
                 // 60 bytes a period (a 57600-baud radio's 77 at most), frame lookalikes included.
                 let mut g: Vec<u8> = (0..44)
@@ -170,32 +151,26 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
                 g.extend_from_slice(&[0xA5, 0x5A, 0x01, 0x00, 0xC3, 0x3C, 0x02, 0x00]);
                 g.extend_from_slice(&[0xFD, 0x09, 0x00, 0x00, 0x00, 0x01, 0x01, 0x00]);
                 garbage_sent += g.len() as u64;
-                mcu.radio().on_rx_bytes(&g);
+                host.mcu.radio().on_rx_bytes(&g);
             }
-            if let Some(frame) = mcu.service(ch, t_mcu.wrapping_add(150)) {
+            if let Some(frame) = host.imu_frame(now_us, t_mcu) {
                 let mut out = frame.to_vec();
                 let mut up = [0u8; RADIO_FRAME_MAX];
-                let n = mcu.radio().uplink_frame(&mut up);
+                let n = host.mcu.radio().uplink_frame(&mut up);
                 out.extend_from_slice(&up[..n]);
                 frames_sent += 1;
                 frame_times.push(now_us);
-                let mut pos = 0;
-                while pos < out.len() {
-                    match master.write(&out[pos..]) {
-                        Ok(n) if n > 0 => pos += n,
-                        _ => break,
-                    }
-                }
+                let refused = write_what_fits(&mut master, &out);
                 // After the stop nobody reads the pty: only the daemon's time counts.
                 if now_us < stop_at {
-                    bytes_refused += (out.len() - pos) as u64;
+                    bytes_refused += refused as u64;
                     frames_before_stop += 1;
                 }
             }
             // The radio UART: what the core queued for it, to the ground station.
             let mut radio = [0u8; 256];
             loop {
-                let n = mcu.radio().take_tx(&mut radio);
+                let n = host.mcu.radio().take_tx(&mut radio);
                 if n == 0 {
                     break;
                 }
@@ -204,9 +179,9 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
         }
         if let Ok(n) = master.read(&mut buf) {
             let at_us = us(Instant::now());
-            let before = mcu.last_command();
-            mcu.on_link_bytes(&buf[..n], at_us as u32);
-            if mcu.last_command() != before {
+            let before = host.mcu.last_command();
+            host.mcu.on_link_bytes(&buf[..n], at_us as u32);
+            if host.mcu.last_command() != before {
                 applied.push(at_us);
             }
         }
@@ -287,7 +262,7 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
     );
     // Garbage on the uplink: counted by the daemon, and the link's frames untouched.
     assert!(radio_garbage > 0, "{radio_line}");
-    assert_eq!(mcu.health().commands_rejected, 0);
+    assert_eq!(host.mcu.health().commands_rejected, 0);
     assert_eq!(bytes_refused, 0);
     // Every frame sent before the stop decoded (but the one or two in flight at the signal).
     assert!(
@@ -313,10 +288,14 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
         let MavMessage::HEARTBEAT(hb) = msg else {
             panic!("only the MCU's heartbeat after the stop, not {msg:?}")
         };
-        assert_eq!((h.system_id, h.component_id), (1, 1));
+        // The daemon's ids, which the MCU (configured 1/1) read from the stream it relayed.
+        assert_eq!(
+            (h.system_id, h.component_id),
+            (u32::from(SYSTEM_ID), COMPONENT_ID)
+        );
         assert_eq!(hb.custom_mode, 2, "failsafe");
         assert_eq!(hb.system_status, m::MavState::MAV_STATE_CRITICAL);
         assert_eq!(hb.mavtype, m::MavType::MAV_TYPE_HELICOPTER);
     }
-    assert!(mcu.radio().stats().heartbeats >= 2);
+    assert!(host.mcu.radio().stats().heartbeats >= 2);
 }

@@ -26,17 +26,12 @@
 
 mod common;
 
-use std::io::{Read, Write};
-use std::process::{Command, Stdio};
+use std::io::Read;
 use std::time::{Duration, Instant};
 
-use firmware_mcu::handoff::Producer;
-use firmware_mcu::mcu::{Channels, Config, Mcu, IMU_BUF};
+use common::{write_what_fits, HostMcu, PtyDaemon};
 use heli_protocol::{CommandFrame, SensorFrame, StreamDecoder};
-use heli_sensors::gx1::Gx1Message0C;
-use serialport::{SerialPort, TTYPort};
 
-const SAMPLE: &[u8] = include_bytes!("../../tests/data/sample-link.bin");
 /// One IMU period at 75 Hz, µs.
 const PERIOD_US: u64 = 13_333;
 /// The core's µs clock at the test's start: it wraps 3 s in.
@@ -83,33 +78,21 @@ struct StallReport {
 
 fn run_with_stalls(stalls: &[Stall]) {
     // IMU messages: the sample's, in a loop, TimerTicks re-stamped from the test's clock.
-    let imu: Vec<Gx1Message0C> = StreamDecoder::<SensorFrame>::new()
-        .feed(SAMPLE)
-        .filter_map(Result::ok)
-        .map(|f| Gx1Message0C::decode(&f.imu_message).expect("an IMU message"))
-        .collect();
-    let ch: &'static Channels = Box::leak(Box::new(Channels::new()));
-    let mut imu_producer: Producer<'static, IMU_BUF> = ch.imu.producer().expect("imu producer");
-    let mut mcu = Mcu::new(Config::default());
-    assert_eq!(u64::from(mcu.config().command_max_age_us), MAX_AGE_US);
+    let mut host = HostMcu::new();
+    assert_eq!(u64::from(host.mcu.config().command_max_age_us), MAX_AGE_US);
 
     let warm = Duration::from_secs(2);
     let after = Duration::from_millis(2500);
     let total: Duration = warm + stalls.iter().map(|s| s.length + after).sum::<Duration>();
-    let (mut master, slave) = TTYPort::pair().expect("a pty pair");
-    master
-        .set_timeout(Duration::from_millis(1))
-        .expect("timeout");
-    let slave_path = slave.name().expect("pty name");
-    let mut daemon = Command::new(env!("CARGO_BIN_EXE_nav-daemon"))
-        .args(["run", "--port", &slave_path, "--baud", "230400"])
-        .args(["--duration-s", &format!("{:.1}", total.as_secs_f64() + 1.0)])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("nav-daemon starts");
-    let pid = libc::pid_t::try_from(daemon.id()).expect("a pid");
-    std::thread::sleep(Duration::from_millis(500));
+    let PtyDaemon {
+        mut master,
+        child: mut daemon,
+        pid,
+        ..
+    } = PtyDaemon::spawn(&[
+        "--duration-s".to_owned(),
+        format!("{:.1}", total.as_secs_f64() + 1.0),
+    ]);
 
     let start = Instant::now();
     let us = |t: Instant| t.duration_since(start).as_micros() as u64;
@@ -131,7 +114,6 @@ fn run_with_stalls(stalls: &[Stall]) {
     let mut schedule = schedule.into_iter().peekable();
     let (mut stopped_us, mut refused_at_stop, mut quiet_until_us) = (0u64, 0u64, 0u64);
     let mut next_frame_us = 0u64;
-    let mut k = 0usize;
     let mut buf = [0u8; 512];
     while start.elapsed() < total {
         let now = Instant::now();
@@ -150,7 +132,7 @@ fn run_with_stalls(stalls: &[Stall]) {
                         stopped_us,
                         resumed_us: t_us,
                         refused: bytes_refused - refused_at_stop,
-                        rejected_at_resume: mcu.health().commands_rejected,
+                        rejected_at_resume: host.mcu.health().commands_rejected,
                         rejected_after: None,
                     });
                 }
@@ -160,20 +142,13 @@ fn run_with_stalls(stalls: &[Stall]) {
         let now_us = us(Instant::now());
         for r in reports.iter_mut() {
             if r.rejected_after.is_none() && now_us > r.resumed_us + 1_000_000 {
-                r.rejected_after = Some(mcu.health().commands_rejected);
+                r.rejected_after = Some(host.mcu.health().commands_rejected);
             }
         }
         if now_us >= next_frame_us {
             next_frame_us += PERIOD_US;
             let t_mcu = CLOCK_START.wrapping_add(now_us as u32);
-            let mut m = imu[k % imu.len()];
-            k += 1;
-            m.timer_ticks = (now_us * 10 / 65_536) as u16; // 6.5536 ms ticks
-            for (i, b) in m.encode().iter().enumerate() {
-                imu_producer.write(i, *b);
-            }
-            imu_producer.publish(31, t_mcu);
-            if let Some(frame) = mcu.service(ch, t_mcu.wrapping_add(150)) {
+            if let Some(frame) = host.imu_frame(now_us, t_mcu) {
                 let f = SensorFrame::decode(&frame).expect("the core's frame decodes");
                 sent.push(Sent {
                     seq: f.seq,
@@ -181,23 +156,20 @@ fn run_with_stalls(stalls: &[Stall]) {
                     at_us: now_us,
                 });
                 // What the pty does not take now is lost, as on a UART whose receiver is full.
-                let mut pos = 0;
-                while pos < frame.len() && now_us >= quiet_until_us {
-                    match master.write(&frame[pos..]) {
-                        Ok(n) if n > 0 => pos += n,
-                        _ => break,
-                    }
-                }
-                bytes_refused += (frame.len() - pos) as u64;
+                bytes_refused += if now_us >= quiet_until_us {
+                    write_what_fits(&mut master, &frame)
+                } else {
+                    frame.len()
+                } as u64;
             }
         }
         if let Ok(n) = master.read(&mut buf) {
             let at_us = us(Instant::now());
             let t_mcu = CLOCK_START.wrapping_add(at_us as u32);
             commands_received += received.feed(&buf[..n]).filter(Result::is_ok).count() as u64;
-            let before = mcu.last_command();
-            mcu.on_link_bytes(&buf[..n], t_mcu);
-            if let Some((cmd, _)) = mcu.last_command().filter(|c| Some(*c) != before) {
+            let before = host.mcu.last_command();
+            host.mcu.on_link_bytes(&buf[..n], t_mcu);
+            if let Some((cmd, _)) = host.mcu.last_command().filter(|c| Some(*c) != before) {
                 applied.push(Applied { cmd, at_us });
             }
         }
@@ -228,7 +200,7 @@ fn run_with_stalls(stalls: &[Stall]) {
             a.cmd.seq
         );
     }
-    let rejected = mcu.health().commands_rejected;
+    let rejected = host.mcu.health().commands_rejected;
     let frames = common::summary_count(&log, " frames,");
     let commands = common::summary_count(&log, " commands,");
     let dropped = common::summary_count(&log, " answers dropped");

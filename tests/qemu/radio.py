@@ -49,18 +49,10 @@ GARBAGE_CHUNK, GARBAGE_EVERY_S = 40, 0.020   # 2 000 B/s, a third of a 57600-bau
 UPLINK_SYNC = b"\xE1\x1E"
 PRIO = {"daemon": 30, "wire": 25, "qemu": 20, "streamer": 20, "runner": 10}
 
-procs = []
-results = []
-
-
-def log(msg):
-    print(f"[{time.monotonic() - T_START:7.2f}] {msg}", flush=True)
-
-
-def check(name, ok, figure):
-    results.append((name, ok, figure))
-    tag = {True: "PASS", False: "FAIL", None: "INFO (not asserted)"}[ok]
-    print(f"{tag:20s} {name}: {figure}", flush=True)
+# run.py's log() and check() (the latter fills run.py's `results`), and stall.py's process list,
+# which its cleanup() kills (stall.run_main, below).
+from run import check, log, results  # noqa: E402,F401
+procs = stall.procs
 
 
 def unstuff(p):
@@ -334,26 +326,5 @@ def analyse(t0, t_kill, up, radio_in, written, daemon_log):
     return 1 if failed else 0
 
 
-def cleanup():
-    for p in procs:
-        if p.poll() is None:
-            try:
-                os.kill(p.pid, signal.SIGCONT)
-                os.kill(p.pid, signal.SIGKILL)
-                p.wait(timeout=5)
-            except Exception:
-                pass
-
-
-T_START = time.monotonic()
 if __name__ == "__main__":
-    rc = 2
-    try:
-        rc = main()
-    except BaseException:
-        import traceback
-        traceback.print_exc()
-        rc = 2
-    finally:
-        cleanup()
-    sys.exit(rc)
+    stall.run_main(main)

@@ -473,8 +473,9 @@ def cleanup():
                 pass
 
 
-T_START = time.monotonic()
-if __name__ == "__main__":
+def run_main(main):
+    """A QEMU check's entry point (this one's and radio.py's): exits with main()'s status, 2 on an
+    exception (its traceback printed), every process in `procs` killed either way."""
     rc = 2
     try:
         rc = main()
@@ -485,3 +486,8 @@ if __name__ == "__main__":
     finally:
         cleanup()
     sys.exit(rc)
+
+
+T_START = time.monotonic()
+if __name__ == "__main__":
+    run_main(main)

@@ -322,39 +322,52 @@ impl Telemetry {
         let ms = (s.t_s.max(0.0) * 1e3).round() as u32;
         let us = (s.t_s.max(0.0) * 1e6).round() as u64;
         let f = |v: f64| v as f32;
+        // The vectors several messages carry, as their named fields.
+        let [rollspeed, pitchspeed, yawspeed] = s.rates_radps.map(f);
+        let [vx, vy, vz] = s.velocity_ned_mps.map(f);
         Some(match k {
             0 => heartbeat(s),
-            1 => MavMessage::ATTITUDE(m::ATTITUDE_DATA {
-                time_boot_ms: ms,
-                roll: f(s.euler_rad[0]),
-                pitch: f(s.euler_rad[1]),
-                yaw: f(s.euler_rad[2]),
-                rollspeed: f(s.rates_radps[0]),
-                pitchspeed: f(s.rates_radps[1]),
-                yawspeed: f(s.rates_radps[2]),
-            }),
-            2 => MavMessage::ATTITUDE_QUATERNION(m::ATTITUDE_QUATERNION_DATA {
-                time_boot_ms: ms,
-                q1: f(s.q[0]),
-                q2: f(s.q[1]),
-                q3: f(s.q[2]),
-                q4: f(s.q[3]),
-                rollspeed: f(s.rates_radps[0]),
-                pitchspeed: f(s.rates_radps[1]),
-                yawspeed: f(s.rates_radps[2]),
-            }),
-            3 => MavMessage::LOCAL_POSITION_NED(m::LOCAL_POSITION_NED_DATA {
-                time_boot_ms: ms,
-                x: f(s.position_ned_m[0]),
-                y: f(s.position_ned_m[1]),
-                z: f(s.position_ned_m[2]),
-                vx: f(s.velocity_ned_mps[0]),
-                vy: f(s.velocity_ned_mps[1]),
-                vz: f(s.velocity_ned_mps[2]),
-            }),
+            1 => {
+                let [roll, pitch, yaw] = s.euler_rad.map(f);
+                MavMessage::ATTITUDE(m::ATTITUDE_DATA {
+                    time_boot_ms: ms,
+                    roll,
+                    pitch,
+                    yaw,
+                    rollspeed,
+                    pitchspeed,
+                    yawspeed,
+                })
+            }
+            2 => {
+                let [q1, q2, q3, q4] = s.q.map(f);
+                MavMessage::ATTITUDE_QUATERNION(m::ATTITUDE_QUATERNION_DATA {
+                    time_boot_ms: ms,
+                    q1,
+                    q2,
+                    q3,
+                    q4,
+                    rollspeed,
+                    pitchspeed,
+                    yawspeed,
+                })
+            }
+            3 => {
+                let [x, y, z] = s.position_ned_m.map(f);
+                MavMessage::LOCAL_POSITION_NED(m::LOCAL_POSITION_NED_DATA {
+                    time_boot_ms: ms,
+                    x,
+                    y,
+                    z,
+                    vx,
+                    vy,
+                    vz,
+                })
+            }
             4 => {
                 let g = s.global?;
                 let cm = |v: f64| (v * 100.0).round().clamp(-32768.0, 32767.0) as i16;
+                let [vx, vy, vz] = s.velocity_ned_mps.map(cm);
                 let yaw_deg = s.euler_rad[2].to_degrees().rem_euclid(360.0);
                 MavMessage::GLOBAL_POSITION_INT(m::GLOBAL_POSITION_INT_DATA {
                     time_boot_ms: ms,
@@ -362,9 +375,9 @@ impl Telemetry {
                     lon: (g[1] * 1e7).round() as i32,
                     alt: (g[2] * 1e3).round() as i32,
                     relative_alt: (-s.position_ned_m[2] * 1e3).round() as i32,
-                    vx: cm(s.velocity_ned_mps[0]),
-                    vy: cm(s.velocity_ned_mps[1]),
-                    vz: cm(s.velocity_ned_mps[2]),
+                    vx,
+                    vy,
+                    vz,
                     hdg: ((yaw_deg * 100.0).round() as u16) % 36000,
                 })
             }
@@ -399,28 +412,34 @@ impl Telemetry {
                 })
             }
             7 => highres_imu(s, us),
-            8 => MavMessage::SERVO_OUTPUT_RAW(m::SERVO_OUTPUT_RAW_DATA {
-                time_usec: (us & 0xFFFF_FFFF) as u32,
-                servo1_raw: s.servo_us[0],
-                servo2_raw: s.servo_us[1],
-                servo3_raw: s.servo_us[2],
-                servo4_raw: s.servo_us[3],
-                servo5_raw: s.servo_us[4],
-                ..m::SERVO_OUTPUT_RAW_DATA::DEFAULT
-            }),
-            9 => MavMessage::RC_CHANNELS(m::RC_CHANNELS_DATA {
-                time_boot_ms: ms,
-                chan1_raw: s.pilot_us[0],
-                chan2_raw: s.pilot_us[1],
-                chan3_raw: s.pilot_us[2],
-                chan4_raw: s.pilot_us[3],
-                chan5_raw: s.pilot_us[4],
-                chan6_raw: s.pilot_us[5],
-                chancount: 6,
-                // The receiver's signal strength is not measured.
-                rssi: u8::MAX,
-                ..m::RC_CHANNELS_DATA::DEFAULT
-            }),
+            8 => {
+                let [servo1_raw, servo2_raw, servo3_raw, servo4_raw, servo5_raw] = s.servo_us;
+                MavMessage::SERVO_OUTPUT_RAW(m::SERVO_OUTPUT_RAW_DATA {
+                    time_usec: (us & 0xFFFF_FFFF) as u32,
+                    servo1_raw,
+                    servo2_raw,
+                    servo3_raw,
+                    servo4_raw,
+                    servo5_raw,
+                    ..m::SERVO_OUTPUT_RAW_DATA::DEFAULT
+                })
+            }
+            9 => {
+                let [chan1_raw, chan2_raw, chan3_raw, chan4_raw, chan5_raw, chan6_raw] = s.pilot_us;
+                MavMessage::RC_CHANNELS(m::RC_CHANNELS_DATA {
+                    time_boot_ms: ms,
+                    chan1_raw,
+                    chan2_raw,
+                    chan3_raw,
+                    chan4_raw,
+                    chan5_raw,
+                    chan6_raw,
+                    chancount: 6,
+                    // The receiver's signal strength is not measured.
+                    rssi: u8::MAX,
+                    ..m::RC_CHANNELS_DATA::DEFAULT
+                })
+            }
             10 => estimator_status(s, us),
             _ => self.sys_status(s),
         })

@@ -35,6 +35,24 @@ impl Vehicle for Recorder {
     }
 }
 
+/// What most tests start from: the shipped telemetry, a hovering snapshot at 1 s, a vehicle
+/// that records what it is given.
+struct Ground {
+    t: Telemetry,
+    s: Snapshot,
+    v: Recorder,
+}
+
+impl Ground {
+    fn new() -> Self {
+        Self {
+            t: telemetry(),
+            s: hovering(1.0),
+            v: Recorder::default(),
+        }
+    }
+}
+
 fn hovering(t_s: f64) -> Snapshot {
     Snapshot {
         t_s,
@@ -244,9 +262,7 @@ fn each_stream_keeps_its_rate_on_frames_at_75_hz() {
 
 #[test]
 fn a_bad_value_is_refused_by_the_loaders_rule_and_the_value_stays() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     t.receive(&param_set("CTL_MAX_TILT", 200.0), &s, &mut v);
     let msgs = tick(&mut t, &s);
     assert_eq!(param_values(&msgs), vec![("CTL_MAX_TILT".to_owned(), 20.0)]);
@@ -298,9 +314,7 @@ fn a_bad_value_is_refused_by_the_loaders_rule_and_the_value_stays() {
 /// (no redesign behind it).
 #[test]
 fn the_gates_and_the_notch_are_the_estimators_whole_or_refused() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     t.receive(&param_set("EKF_GATE_BARO", 0.99), &s, &mut v);
     t.receive(&param_set("IMU_NF0_FRQ", 30.0), &s, &mut v);
     assert_eq!(
@@ -345,8 +359,7 @@ fn the_gates_and_the_notch_are_the_estimators_whole_or_refused() {
 
 #[test]
 fn the_list_has_every_parameter_with_its_index() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
+    let Ground { mut t, s, .. } = Ground::new();
     let list = encode(&MavMessage::PARAM_REQUEST_LIST(
         m::PARAM_REQUEST_LIST_DATA {
             target_system: 1,
@@ -393,9 +406,7 @@ fn acks(msgs: &[MavMessage]) -> Vec<(m::MavCmd, m::MavResult)> {
 fn commands_are_acknowledged() {
     use m::MavCmd as C;
     use m::MavResult as R;
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     t.receive(&command(C::MAV_CMD_REQUEST_MESSAGE, 148.0, 0.0), &s, &mut v);
     let msgs = tick(&mut t, &s);
     assert_eq!(
@@ -475,9 +486,7 @@ fn set_point(x: f32, y: f32, z: f32) -> Vec<u8> {
 
 #[test]
 fn the_set_point_moves_only_under_the_controller_and_inside_the_envelope() {
-    let mut t = telemetry();
-    let mut v = Recorder::default();
-    let s = hovering(1.0);
+    let Ground { mut t, s, mut v } = Ground::new();
     for mode in [FlightMode::Manual, FlightMode::Failsafe] {
         let other = Snapshot {
             mcu_mode: mode,
@@ -533,8 +542,7 @@ fn the_set_point_moves_only_under_the_controller_and_inside_the_envelope() {
 
 #[test]
 fn events_become_statustext_once() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
+    let Ground { mut t, s, .. } = Ground::new();
     let _ = tick(&mut t, &s);
     let lost = Snapshot {
         gps_lost: true,
@@ -571,9 +579,7 @@ fn events_become_statustext_once() {
 
 #[test]
 fn garbage_from_the_ground_costs_nothing_but_itself() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     let mut junk: Vec<u8> = (0..=255u8).cycle().take(3000).collect();
     junk.extend(param_set("LQR_Q_VEL", 2.0));
     let mut corrupt = param_set("LQR_Q_VEL", 9.0);
@@ -608,9 +614,7 @@ fn heartbeat_modes() {
 fn a_write_back_is_asked_only_where_the_daemon_has_a_file() {
     use m::MavCmd as C;
     use m::MavResult as R;
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     t.receive(&command(C::MAV_CMD_PREFLIGHT_STORAGE, 1.0, 0.0), &s, &mut v);
     assert_eq!(
         acks(&tick(&mut t, &s)),
@@ -638,9 +642,7 @@ fn a_write_back_is_asked_only_where_the_daemon_has_a_file() {
 
 #[test]
 fn a_burst_of_controller_changes_costs_one_redesign_per_frame() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     let burst: Vec<u8> = (0..10)
         .flat_map(|k| param_set("LQR_Q_POS", 1.0 + k as f32))
         .collect();
@@ -663,9 +665,7 @@ fn a_burst_of_controller_changes_costs_one_redesign_per_frame() {
 
 #[test]
 fn non_finite_and_random_input_is_refused_without_a_panic() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
         t.receive(&param_set("CTL_MAX_DIST", bad), &s, &mut v);
         let _ = tick(&mut t, &s);
@@ -727,8 +727,7 @@ fn non_finite_and_random_input_is_refused_without_a_panic() {
 
 #[test]
 fn a_mission_download_ends_at_once_with_an_empty_list() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
+    let Ground { mut t, s, .. } = Ground::new();
     let ask = encode(&MavMessage::MISSION_REQUEST_LIST(
         m::MISSION_REQUEST_LIST_DATA {
             target_system: 1,
