@@ -8,7 +8,9 @@
 //! (sensor- and command-frame lookalikes included) is counted by the daemon and changes nothing
 //! of the flight's link (no sensor frame lost, commands still applied every frame, none
 //! rejected), and that after the daemon is stopped the ground keeps seeing a heartbeat: the
-//! MCU's own, failsafe, at 1 Hz.
+//! MCU's own, failsafe, at 1 Hz, with the daemon's system and component ids. Then the same with
+//! `[telemetry] signing = true`: the ground's signed request answered, signed; an unsigned one
+//! refused, unanswered, counted.
 
 #![cfg(unix)]
 
@@ -31,6 +33,8 @@ const COMPONENT_ID: u8 = 42;
 struct Ground {
     buf: Vec<u8>,
     seen: Vec<(u64, mavlink::MavHeader, MavMessage)>,
+    /// Whether each of `seen` came signed.
+    signed: Vec<bool>,
 }
 
 impl Ground {
@@ -53,6 +57,7 @@ impl Ground {
             match r.read_message::<MavMessage>(mavlink::MavlinkVersion::V2) {
                 Ok((h, msg)) => {
                     self.seen.push((at_us, h, msg));
+                    self.signed.push(self.buf[2] & 1 != 0);
                     self.buf.drain(..total);
                 }
                 Err(_) => {
@@ -63,23 +68,57 @@ impl Ground {
     }
 }
 
+/// The two runs one after the other: each is timed against the wall clock.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    radio_path(None);
+}
+
+/// The same with `[telemetry] signing = true`: the ground's signed COMMAND_LONG comes up and is
+/// answered, signed, like every message of the daemon's; an unsigned one is refused, unanswered,
+/// and counted; the MCU's own heartbeat (which cannot sign) still comes after the stop.
+#[test]
+fn with_signing_on_the_radio_takes_only_signed_messages() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    radio_path(Some([0x5A; 32]));
+}
+
+/// One run (module documentation), the ground signing with `key` and the daemon requiring it when
+/// given.
+fn radio_path(key: Option<[u8; 32]>) {
     let mut host = HostMcu::new();
 
     // UDP goes to a port of ours, so that no other ground station hears this test.
     let sink = std::net::UdpSocket::bind("127.0.0.1:0").expect("a UDP port");
-    let dir = std::env::temp_dir().join(format!("pty_radio_{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!(
+        "pty_radio_{}_{}",
+        std::process::id(),
+        u8::from(key.is_some())
+    ));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let overlay = dir.join("radio.toml");
-    std::fs::write(
-        &overlay,
-        format!(
-            "[telemetry]\nenable = true\nradio = true\nsystem_id = {SYSTEM_ID}\ncomponent_id = {COMPONENT_ID}\nendpoint = \"udpout:127.0.0.1:{}\"\n",
-            sink.local_addr().expect("addr").port()
-        ),
-    )
-    .expect("overlay");
+    let mut text = format!(
+        "[telemetry]\nenable = true\nradio = true\nsystem_id = {SYSTEM_ID}\ncomponent_id = {COMPONENT_ID}\nendpoint = \"udpout:127.0.0.1:{}\"\n",
+        sink.local_addr().expect("addr").port()
+    );
+    // The ground's signing state (link id 0; the daemon's is 1), and the daemon's key file:
+    // 64 hex characters only its owner may read.
+    let signing = key.map(|key| {
+        use std::os::unix::fs::PermissionsExt;
+        let path = dir.join("mavlink.key");
+        let hex: String = key.iter().map(|b| format!("{b:02x}")).collect();
+        std::fs::write(&path, hex).expect("key file");
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).expect("0600");
+        text.push_str(&format!(
+            "signing = true\nsigning_key_file = \"{}\"\nsigning_link_id = 1\n",
+            path.display()
+        ));
+        mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 0, true, false))
+    });
+    std::fs::write(&overlay, text).expect("overlay");
     let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/paper-heli.toml");
 
     let PtyDaemon {
@@ -99,6 +138,9 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
     // 0-2 s quiet, 2-4 s garbage on the radio, 4.5 s the daemon stopped, 7.5 s the end.
     let (garbage_from, garbage_to) = (2_000_000u64, 4_000_000u64);
     let (ask_at, stop_at, end_at) = (1_000_000u64, 4_500_000u64, 7_500_000u64);
+    // With signing on, an unsigned request (another command: its ACK would tell) at 1.5 s.
+    let unsigned_at = 1_500_000u64;
+    let mut unsigned_sent = key.is_none();
     let start = Instant::now();
     let us = |t: Instant| t.duration_since(start).as_micros() as u64;
     let mut ground = Ground::default();
@@ -125,6 +167,25 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
                 system_id: 255,
                 component_id: 190,
                 sequence: 0,
+            };
+            let mut bytes = Vec::new();
+            mavlink::write_v2_msg_signed(&mut bytes, h, &req, signing.as_ref()).expect("encodes");
+            host.mcu.radio().on_rx_bytes(&bytes);
+        }
+        if !unsigned_sent && now_us >= unsigned_at {
+            unsigned_sent = true;
+            let req = MavMessage::COMMAND_LONG(m::COMMAND_LONG_DATA {
+                command: m::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                param1: 30.0, // ATTITUDE
+                param2: 1e6,
+                target_system: SYSTEM_ID,
+                target_component: COMPONENT_ID,
+                ..m::COMMAND_LONG_DATA::DEFAULT
+            });
+            let h = mavlink::MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 1,
             };
             let mut bytes = Vec::new();
             mavlink::write_v2_msg(&mut bytes, h, &req).expect("encodes");
@@ -260,6 +321,39 @@ fn the_ground_sees_the_daemon_through_the_mcu_then_the_mcus_own_heartbeat() {
         acked,
         "the ground's COMMAND_LONG came up and was answered\n{log}"
     );
+    if key.is_some() {
+        // Every message of the daemon's signed (its heartbeats too: at least 3 signed ones; an
+        // unsigned heartbeat is the MCU's own, sent when a loaded machine starved the daemon for
+        // 40 ms); the unsigned request unanswered and counted.
+        let seen = ground.seen.iter().zip(&ground.signed);
+        let up = seen.filter(|((t, _, _), _)| (500_000..stop_at).contains(t));
+        let (mut signed_heartbeats, mut unsigned_others) = (0, 0);
+        for ((_, _, msg), signed) in up {
+            match (msg, signed) {
+                (MavMessage::HEARTBEAT(_), true) => signed_heartbeats += 1,
+                (MavMessage::HEARTBEAT(_), false) => {}
+                (_, false) => unsigned_others += 1,
+                (_, true) => {}
+            }
+        }
+        assert!(
+            signed_heartbeats >= 3,
+            "{signed_heartbeats} signed heartbeats"
+        );
+        assert_eq!(unsigned_others, 0, "unsigned messages from the daemon");
+        let interval_acked = ground.seen.iter().any(|(_, _, msg)| {
+            matches!(msg, MavMessage::COMMAND_ACK(a)
+                if a.command == m::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+        });
+        assert!(
+            !interval_acked,
+            "the unsigned COMMAND_LONG was answered\n{log}"
+        );
+        assert!(
+            radio_line.contains("signing refused 1 unsigned, 0 badly signed, 0 replayed"),
+            "{radio_line}"
+        );
+    }
     // Garbage on the uplink: counted by the daemon, and the link's frames untouched.
     assert!(radio_garbage > 0, "{radio_line}");
     assert_eq!(host.mcu.health().commands_rejected, 0);
