@@ -12,7 +12,9 @@ A MAVLink 2 parser (pymavlink, MAVLINK20=1) reads the radio socket, the ground s
      socket goes up the link in UPLINK frames, byte for byte, the daemon counts it as garbage, and
      the sensor frames keep their rate;
   3. after the daemon is stopped (SIGTERM), the radio carries only the MCU's own HEARTBEAT:
-     MAV_TYPE_HELICOPTER, custom mode 2 (failsafe), MAV_STATE_CRITICAL, at about 1 Hz.
+     MAV_TYPE_HELICOPTER, custom mode 2 (failsafe), MAV_STATE_CRITICAL, at about 1 Hz, from the
+     daemon's system and component ids (7 and 42 here), which the image read from the stream it
+     relayed (it is built with 1 and 1).
 
     python3 tests/qemu/radio.py            # exit status 0 = every asserted check passed
 
@@ -47,6 +49,7 @@ OWN = (KILL + 0.5, 26.0)   # the MCU's own heartbeat
 STREAM_END = 26.5
 GARBAGE_CHUNK, GARBAGE_EVERY_S = 40, 0.020   # 2 000 B/s, a third of a 57600-baud radio
 UPLINK_SYNC = b"\xE1\x1E"
+SYSTEM_ID, COMPONENT_ID = 7, 42   # the daemon's [telemetry] ids (the image's own default: 1, 1)
 PRIO = {"daemon": 30, "wire": 25, "qemu": 20, "streamer": 20, "runner": 10}
 
 # run.py's log() and check() (the latter fills run.py's `results`), and stall.py's process list,
@@ -192,7 +195,8 @@ def main():
     sink.bind(("127.0.0.1", 0))
     overlay = os.path.join(W, "radio.toml")
     with open(overlay, "w") as f:
-        f.write(f'[telemetry]\nenable = true\nradio = true\nendpoint = "udpout:127.0.0.1:{sink.getsockname()[1]}"\n')
+        f.write(f'[telemetry]\nenable = true\nradio = true\nsystem_id = {SYSTEM_ID}\n'
+                f'component_id = {COMPONENT_ID}\nendpoint = "udpout:127.0.0.1:{sink.getsockname()[1]}"\n')
     derr_path = os.path.join(W, "daemon.err")
     c = [daemon, "run", "--port", pty_path, "--baud", "230400",
          "--config", os.path.join(ROOT, "config", "paper-heli.toml"), "--config", overlay,
@@ -315,6 +319,9 @@ def analyse(t0, t_kill, up, radio_in, written, daemon_log):
           f"{len(own)} in {b - a:.1f} s, {hz([t for t, _ in own]):.3f} Hz first to last, "
           f"{len(bad)} with other fields; "
           + (f"first {own[0][1].to_dict()}" if own else ""))
+    ids = sorted({(m.get_srcSystem(), m.get_srcComponent()) for _, m in own})
+    check("the MCU's own HEARTBEAT carries the daemon's ids, read from its stream",
+          ids == [(SYSTEM_ID, COMPONENT_ID)], f"{ids} (the daemon's: {(SYSTEM_ID, COMPONENT_ID)})")
     first = next((t for t, _ in hb if t > t_kill), None)
     check("first MCU heartbeat after the kill", first is not None and first - t_kill < 1.5,
           f"{(first - t_kill) * 1e3:.0f} ms after the SIGTERM" if first else "none")
