@@ -26,6 +26,7 @@ mod snapshot;
 use std::collections::VecDeque;
 
 use heli_config::{DaemonConfig, Tunable, TELEMETRY_STREAMS};
+use heli_ekf::ratios::RatioAid;
 use mavlink::dialects::common::{self as m, MavMessage};
 use mavlink::MavHeader;
 
@@ -52,6 +53,13 @@ pub trait Vehicle {
     /// Takes `config` (the running one with the ground's change, already checked by the loader's
     /// rules) into the controller: all of it, or nothing and why (a design that fails).
     fn apply(&mut self, config: &DaemonConfig) -> Result<(), String>;
+
+    /// Takes `config`'s gates and notches (`config.ekf`, already checked by the loader's rules)
+    /// into the running filter: all of them, or nothing and why (default: not tunable).
+    fn apply_estimator(&mut self, config: &DaemonConfig) -> Result<(), String> {
+        let _ = config;
+        Err("this vehicle's estimator cannot be retuned".to_owned())
+    }
 }
 
 /// Counters of the telemetry (the daemon's health line and summary print them).
@@ -314,39 +322,52 @@ impl Telemetry {
         let ms = (s.t_s.max(0.0) * 1e3).round() as u32;
         let us = (s.t_s.max(0.0) * 1e6).round() as u64;
         let f = |v: f64| v as f32;
+        // The vectors several messages carry, as their named fields.
+        let [rollspeed, pitchspeed, yawspeed] = s.rates_radps.map(f);
+        let [vx, vy, vz] = s.velocity_ned_mps.map(f);
         Some(match k {
             0 => heartbeat(s),
-            1 => MavMessage::ATTITUDE(m::ATTITUDE_DATA {
-                time_boot_ms: ms,
-                roll: f(s.euler_rad[0]),
-                pitch: f(s.euler_rad[1]),
-                yaw: f(s.euler_rad[2]),
-                rollspeed: f(s.rates_radps[0]),
-                pitchspeed: f(s.rates_radps[1]),
-                yawspeed: f(s.rates_radps[2]),
-            }),
-            2 => MavMessage::ATTITUDE_QUATERNION(m::ATTITUDE_QUATERNION_DATA {
-                time_boot_ms: ms,
-                q1: f(s.q[0]),
-                q2: f(s.q[1]),
-                q3: f(s.q[2]),
-                q4: f(s.q[3]),
-                rollspeed: f(s.rates_radps[0]),
-                pitchspeed: f(s.rates_radps[1]),
-                yawspeed: f(s.rates_radps[2]),
-            }),
-            3 => MavMessage::LOCAL_POSITION_NED(m::LOCAL_POSITION_NED_DATA {
-                time_boot_ms: ms,
-                x: f(s.position_ned_m[0]),
-                y: f(s.position_ned_m[1]),
-                z: f(s.position_ned_m[2]),
-                vx: f(s.velocity_ned_mps[0]),
-                vy: f(s.velocity_ned_mps[1]),
-                vz: f(s.velocity_ned_mps[2]),
-            }),
+            1 => {
+                let [roll, pitch, yaw] = s.euler_rad.map(f);
+                MavMessage::ATTITUDE(m::ATTITUDE_DATA {
+                    time_boot_ms: ms,
+                    roll,
+                    pitch,
+                    yaw,
+                    rollspeed,
+                    pitchspeed,
+                    yawspeed,
+                })
+            }
+            2 => {
+                let [q1, q2, q3, q4] = s.q.map(f);
+                MavMessage::ATTITUDE_QUATERNION(m::ATTITUDE_QUATERNION_DATA {
+                    time_boot_ms: ms,
+                    q1,
+                    q2,
+                    q3,
+                    q4,
+                    rollspeed,
+                    pitchspeed,
+                    yawspeed,
+                })
+            }
+            3 => {
+                let [x, y, z] = s.position_ned_m.map(f);
+                MavMessage::LOCAL_POSITION_NED(m::LOCAL_POSITION_NED_DATA {
+                    time_boot_ms: ms,
+                    x,
+                    y,
+                    z,
+                    vx,
+                    vy,
+                    vz,
+                })
+            }
             4 => {
                 let g = s.global?;
                 let cm = |v: f64| (v * 100.0).round().clamp(-32768.0, 32767.0) as i16;
+                let [vx, vy, vz] = s.velocity_ned_mps.map(cm);
                 let yaw_deg = s.euler_rad[2].to_degrees().rem_euclid(360.0);
                 MavMessage::GLOBAL_POSITION_INT(m::GLOBAL_POSITION_INT_DATA {
                     time_boot_ms: ms,
@@ -354,9 +375,9 @@ impl Telemetry {
                     lon: (g[1] * 1e7).round() as i32,
                     alt: (g[2] * 1e3).round() as i32,
                     relative_alt: (-s.position_ned_m[2] * 1e3).round() as i32,
-                    vx: cm(s.velocity_ned_mps[0]),
-                    vy: cm(s.velocity_ned_mps[1]),
-                    vz: cm(s.velocity_ned_mps[2]),
+                    vx,
+                    vy,
+                    vz,
                     hdg: ((yaw_deg * 100.0).round() as u16) % 36000,
                 })
             }
@@ -391,28 +412,34 @@ impl Telemetry {
                 })
             }
             7 => highres_imu(s, us),
-            8 => MavMessage::SERVO_OUTPUT_RAW(m::SERVO_OUTPUT_RAW_DATA {
-                time_usec: (us & 0xFFFF_FFFF) as u32,
-                servo1_raw: s.servo_us[0],
-                servo2_raw: s.servo_us[1],
-                servo3_raw: s.servo_us[2],
-                servo4_raw: s.servo_us[3],
-                servo5_raw: s.servo_us[4],
-                ..m::SERVO_OUTPUT_RAW_DATA::DEFAULT
-            }),
-            9 => MavMessage::RC_CHANNELS(m::RC_CHANNELS_DATA {
-                time_boot_ms: ms,
-                chan1_raw: s.pilot_us[0],
-                chan2_raw: s.pilot_us[1],
-                chan3_raw: s.pilot_us[2],
-                chan4_raw: s.pilot_us[3],
-                chan5_raw: s.pilot_us[4],
-                chan6_raw: s.pilot_us[5],
-                chancount: 6,
-                // The receiver's signal strength is not measured.
-                rssi: u8::MAX,
-                ..m::RC_CHANNELS_DATA::DEFAULT
-            }),
+            8 => {
+                let [servo1_raw, servo2_raw, servo3_raw, servo4_raw, servo5_raw] = s.servo_us;
+                MavMessage::SERVO_OUTPUT_RAW(m::SERVO_OUTPUT_RAW_DATA {
+                    time_usec: (us & 0xFFFF_FFFF) as u32,
+                    servo1_raw,
+                    servo2_raw,
+                    servo3_raw,
+                    servo4_raw,
+                    servo5_raw,
+                    ..m::SERVO_OUTPUT_RAW_DATA::DEFAULT
+                })
+            }
+            9 => {
+                let [chan1_raw, chan2_raw, chan3_raw, chan4_raw, chan5_raw, chan6_raw] = s.pilot_us;
+                MavMessage::RC_CHANNELS(m::RC_CHANNELS_DATA {
+                    time_boot_ms: ms,
+                    chan1_raw,
+                    chan2_raw,
+                    chan3_raw,
+                    chan4_raw,
+                    chan5_raw,
+                    chan6_raw,
+                    chancount: 6,
+                    // The receiver's signal strength is not measured.
+                    rssi: u8::MAX,
+                    ..m::RC_CHANNELS_DATA::DEFAULT
+                })
+            }
             10 => estimator_status(s, us),
             _ => self.sys_status(s),
         })
@@ -589,7 +616,8 @@ impl Telemetry {
             }
             MavMessage::PARAM_SET(r) if self.for_us(r.target_system, r.target_component) => {
                 if let Some(k) = params::index_of(r.param_id.to_str().unwrap_or("")) {
-                    let result = self.set_param(k, f64::from(r.param_value), snap, vehicle);
+                    let value = typed_value(r.param_value);
+                    let result = self.set_param(k, value, snap, vehicle);
                     if let Err(why) = result {
                         self.refused(&why);
                     }
@@ -630,7 +658,7 @@ impl Telemetry {
         let Some(p) = PARAMS.get(k) else { return };
         self.outbox
             .push_back(MavMessage::PARAM_VALUE(m::PARAM_VALUE_DATA {
-                param_value: (p.get)(&self.tunable.config) as f32,
+                param_value: p.value(&self.tunable.config) as f32,
                 param_count: PARAMS.len() as u16,
                 param_index: k as u16,
                 param_id: p.name.into(),
@@ -656,7 +684,7 @@ impl Telemetry {
         }
         let new = self
             .tunable
-            .with_numbers(&[(p.key, value)])
+            .with_numbers(&[(&p.key(), value)])
             .map_err(|e| short_error(&e))?;
         self.commit(new, p.kind, vehicle)?;
         self.stats.params_set += 1;
@@ -669,12 +697,17 @@ impl Telemetry {
         kind: ParamKind,
         vehicle: &mut dyn Vehicle,
     ) -> Result<(), String> {
-        if kind != ParamKind::Rate {
-            if self.applied_since_tick {
-                return Err("one controller change per frame: send again".to_owned());
+        match kind {
+            ParamKind::Rate => {}
+            // A few comparisons and the notches' coefficients: no redesign to pace.
+            ParamKind::Estimator => vehicle.apply_estimator(&new.config)?,
+            ParamKind::Controller | ParamKind::HoverPoint => {
+                if self.applied_since_tick {
+                    return Err("one controller change per frame: send again".to_owned());
+                }
+                vehicle.apply(&new.config)?;
+                self.applied_since_tick = true;
             }
-            vehicle.apply(&new.config)?;
-            self.applied_since_tick = true;
         }
         self.tunable = new;
         self.reschedule();
@@ -822,6 +855,14 @@ pub fn clamp_set_point(target: [f64; 3], from: [f64; 3], max_distance_m: f64) ->
     p
 }
 
+/// The number a user typed, from the REAL32 that carried it: the shortest decimal that is that
+/// REAL32, read as f64 (0.9999 stays 0.9999, not 0.99989998: a gate's probability below 0.9999
+/// takes the 0.999 quantile, `heli_ekf::update::chi2_quantile`). A ground station that sends
+/// back the PARAM_VALUE it was shown therefore changes nothing.
+fn typed_value(v: f32) -> f64 {
+    v.to_string().parse().unwrap_or(f64::from(v))
+}
+
 /// A loader error for a 50-character STATUSTEXT: the key and what was expected (the file's
 /// name is the daemon's own, and the log has the whole message).
 fn short_error(e: &heli_config::ConfigError) -> String {
@@ -921,15 +962,17 @@ fn estimator_status(s: &Snapshot, us: u64) -> MavMessage {
     if s.gyro_stuck {
         flags |= E::ESTIMATOR_ACCEL_ERROR;
     }
-    let g = s.gated_share;
     let f = |v: f64| v as f32;
+    // 0 for an aid not tested yet (what EKF2 sends before its first sample).
+    let ratio = |aid: RatioAid| f(s.test_ratios.get(aid).unwrap_or(0.0));
     let horizontal = s.sigma_position_m[0].hypot(s.sigma_position_m[1]);
     MavMessage::ESTIMATOR_STATUS(m::ESTIMATOR_STATUS_DATA {
         time_usec: us,
-        vel_ratio: f(g[5]),
-        pos_horiz_ratio: f(g[4]),
-        pos_vert_ratio: f(g[3]),
-        mag_ratio: f(g[2]),
+        vel_ratio: ratio(RatioAid::GpsVel),
+        pos_horiz_ratio: ratio(RatioAid::GpsPosHorizontal),
+        // Both height aids are fused: the worse of the two.
+        pos_vert_ratio: ratio(RatioAid::Baro).max(ratio(RatioAid::GpsPosVertical)),
+        mag_ratio: ratio(RatioAid::Mag),
         hagl_ratio: 0.0,
         tas_ratio: 0.0,
         pos_horiz_accuracy: f(horizontal),

@@ -11,16 +11,45 @@ fn telemetry() -> Telemetry {
 #[derive(Default)]
 struct Recorder {
     applied: Vec<DaemonConfig>,
+    /// What the estimator was given.
+    estimator: Vec<DaemonConfig>,
     refuse: bool,
+}
+
+/// `config` into `into`, unless the vehicle refuses.
+fn record(refuse: bool, into: &mut Vec<DaemonConfig>, config: &DaemonConfig) -> Result<(), String> {
+    if refuse {
+        return Err("refused".to_owned());
+    }
+    into.push(config.clone());
+    Ok(())
 }
 
 impl Vehicle for Recorder {
     fn apply(&mut self, config: &DaemonConfig) -> Result<(), String> {
-        if self.refuse {
-            return Err("design failed".to_owned());
+        record(self.refuse, &mut self.applied, config)
+    }
+
+    fn apply_estimator(&mut self, config: &DaemonConfig) -> Result<(), String> {
+        record(self.refuse, &mut self.estimator, config)
+    }
+}
+
+/// What most tests start from: the shipped telemetry, a hovering snapshot at 1 s, a vehicle
+/// that records what it is given.
+struct Ground {
+    t: Telemetry,
+    s: Snapshot,
+    v: Recorder,
+}
+
+impl Ground {
+    fn new() -> Self {
+        Self {
+            t: telemetry(),
+            s: hovering(1.0),
+            v: Recorder::default(),
         }
-        self.applied.push(config.clone());
-        Ok(())
     }
 }
 
@@ -149,6 +178,50 @@ fn every_stream_round_trips_with_the_snapshots_values() {
     }
 }
 
+/// ESTIMATOR_STATUS carries the filter's test ratios: each aid's, the vertical one the worse of
+/// the barometer's and the GPS's, 0 for an aid not tested yet.
+#[test]
+fn estimator_status_carries_the_filters_test_ratios() {
+    use heli_ekf::ratios::{RatioAid as A, TestRatios};
+    let status = |ratios: TestRatios| {
+        let mut t = telemetry();
+        let s = Snapshot {
+            test_ratios: ratios,
+            ..hovering(1.0)
+        };
+        tick(&mut t, &s)
+            .into_iter()
+            .find_map(|m| match m {
+                MavMessage::ESTIMATOR_STATUS(e) => Some(e),
+                _ => None,
+            })
+            .expect("ESTIMATOR_STATUS")
+    };
+    let e = status(
+        TestRatios::default()
+            .with(A::GpsPosHorizontal, 0.25)
+            .with(A::GpsPosVertical, 0.5)
+            .with(A::GpsVel, 1.5)
+            .with(A::Baro, 0.125)
+            .with(A::Mag, 0.75),
+    );
+    let got = (
+        e.pos_horiz_ratio,
+        e.pos_vert_ratio,
+        e.vel_ratio,
+        e.mag_ratio,
+    );
+    assert_eq!(got, (0.25, 0.5, 1.5, 0.75));
+    let e = status(TestRatios::default().with(A::Baro, 2.0));
+    let got = (
+        e.pos_horiz_ratio,
+        e.pos_vert_ratio,
+        e.vel_ratio,
+        e.mag_ratio,
+    );
+    assert_eq!(got, (0.0, 2.0, 0.0, 0.0));
+}
+
 #[test]
 fn each_stream_keeps_its_rate_on_frames_at_75_hz() {
     let mut t = telemetry();
@@ -189,9 +262,7 @@ fn each_stream_keeps_its_rate_on_frames_at_75_hz() {
 
 #[test]
 fn a_bad_value_is_refused_by_the_loaders_rule_and_the_value_stays() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     t.receive(&param_set("CTL_MAX_TILT", 200.0), &s, &mut v);
     let msgs = tick(&mut t, &s);
     assert_eq!(param_values(&msgs), vec![("CTL_MAX_TILT".to_owned(), 20.0)]);
@@ -237,10 +308,58 @@ fn a_bad_value_is_refused_by_the_loaders_rule_and_the_value_stays() {
     );
 }
 
+/// The gates and the notch go to the estimator (never the controller), each change checked by the
+/// loader's rule first (a probability of 1.5, a notch wider than half the IMU rate: refused, the
+/// value unchanged), the estimator's refusal leaving the value as it was; a burst is not paced
+/// (no redesign behind it).
+#[test]
+fn the_gates_and_the_notch_are_the_estimators_whole_or_refused() {
+    let Ground { mut t, s, mut v } = Ground::new();
+    t.receive(&param_set("EKF_GATE_BARO", 0.99), &s, &mut v);
+    t.receive(&param_set("IMU_NF0_FRQ", 30.0), &s, &mut v);
+    assert_eq!(
+        param_values(&tick(&mut t, &s)),
+        vec![
+            ("EKF_GATE_BARO".to_owned(), 0.99),
+            ("IMU_NF0_FRQ".to_owned(), 30.0)
+        ]
+    );
+    assert!(v.applied.is_empty(), "not the controller's");
+    assert_eq!(v.estimator.len(), 2, "both in one frame");
+    let last = &v.estimator[1].ekf;
+    assert_eq!(
+        last.gate_probability[3], 0.99,
+        "the number typed, not its REAL32"
+    );
+    assert_eq!(last.notches[0].centre_hz, 30.0);
+    for (name, bad, kept) in [("EKF_GATE_GPOS", 1.5, 0.9999), ("IMU_NF0_BW", 40.0, 4.0)] {
+        t.receive(&param_set(name, bad), &s, &mut v);
+        assert_eq!(
+            param_values(&tick(&mut t, &s)),
+            vec![(name.to_owned(), kept as f32)]
+        );
+    }
+    v.refuse = true;
+    t.receive(&param_set("EKF_GATE_MAG", 0.95), &s, &mut v);
+    assert_eq!(
+        param_values(&tick(&mut t, &s)),
+        vec![("EKF_GATE_MAG".to_owned(), 0.9999)]
+    );
+    assert_eq!(v.estimator.len(), 2);
+    assert_eq!(t.stats().refused, 3);
+    assert_eq!(t.tunable().config.ekf.gate_probability[2], 0.9999);
+    // The value shown, sent back: the same configuration (0.9999's REAL32 is 0.99989998, whose
+    // gate would be 0.999's quantile).
+    v.refuse = false;
+    let before = t.tunable().config.clone();
+    t.receive(&param_set("EKF_GATE_MAG", 0.9999), &s, &mut v);
+    tick(&mut t, &s);
+    assert_eq!(t.tunable().config, before);
+}
+
 #[test]
 fn the_list_has_every_parameter_with_its_index() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
+    let Ground { mut t, s, .. } = Ground::new();
     let list = encode(&MavMessage::PARAM_REQUEST_LIST(
         m::PARAM_REQUEST_LIST_DATA {
             target_system: 1,
@@ -287,9 +406,7 @@ fn acks(msgs: &[MavMessage]) -> Vec<(m::MavCmd, m::MavResult)> {
 fn commands_are_acknowledged() {
     use m::MavCmd as C;
     use m::MavResult as R;
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     t.receive(&command(C::MAV_CMD_REQUEST_MESSAGE, 148.0, 0.0), &s, &mut v);
     let msgs = tick(&mut t, &s);
     assert_eq!(
@@ -369,9 +486,7 @@ fn set_point(x: f32, y: f32, z: f32) -> Vec<u8> {
 
 #[test]
 fn the_set_point_moves_only_under_the_controller_and_inside_the_envelope() {
-    let mut t = telemetry();
-    let mut v = Recorder::default();
-    let s = hovering(1.0);
+    let Ground { mut t, s, mut v } = Ground::new();
     for mode in [FlightMode::Manual, FlightMode::Failsafe] {
         let other = Snapshot {
             mcu_mode: mode,
@@ -427,8 +542,7 @@ fn the_set_point_moves_only_under_the_controller_and_inside_the_envelope() {
 
 #[test]
 fn events_become_statustext_once() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
+    let Ground { mut t, s, .. } = Ground::new();
     let _ = tick(&mut t, &s);
     let lost = Snapshot {
         gps_lost: true,
@@ -465,9 +579,7 @@ fn events_become_statustext_once() {
 
 #[test]
 fn garbage_from_the_ground_costs_nothing_but_itself() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     let mut junk: Vec<u8> = (0..=255u8).cycle().take(3000).collect();
     junk.extend(param_set("LQR_Q_VEL", 2.0));
     let mut corrupt = param_set("LQR_Q_VEL", 9.0);
@@ -502,9 +614,7 @@ fn heartbeat_modes() {
 fn a_write_back_is_asked_only_where_the_daemon_has_a_file() {
     use m::MavCmd as C;
     use m::MavResult as R;
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     t.receive(&command(C::MAV_CMD_PREFLIGHT_STORAGE, 1.0, 0.0), &s, &mut v);
     assert_eq!(
         acks(&tick(&mut t, &s)),
@@ -532,9 +642,7 @@ fn a_write_back_is_asked_only_where_the_daemon_has_a_file() {
 
 #[test]
 fn a_burst_of_controller_changes_costs_one_redesign_per_frame() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     let burst: Vec<u8> = (0..10)
         .flat_map(|k| param_set("LQR_Q_POS", 1.0 + k as f32))
         .collect();
@@ -557,9 +665,7 @@ fn a_burst_of_controller_changes_costs_one_redesign_per_frame() {
 
 #[test]
 fn non_finite_and_random_input_is_refused_without_a_panic() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
-    let mut v = Recorder::default();
+    let Ground { mut t, s, mut v } = Ground::new();
     for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
         t.receive(&param_set("CTL_MAX_DIST", bad), &s, &mut v);
         let _ = tick(&mut t, &s);
@@ -621,8 +727,7 @@ fn non_finite_and_random_input_is_refused_without_a_panic() {
 
 #[test]
 fn a_mission_download_ends_at_once_with_an_empty_list() {
-    let mut t = telemetry();
-    let s = hovering(1.0);
+    let Ground { mut t, s, .. } = Ground::new();
     let ask = encode(&MavMessage::MISSION_REQUEST_LIST(
         m::MISSION_REQUEST_LIST_DATA {
             target_system: 1,
