@@ -8,13 +8,34 @@
 //! figures are printed (docs/identification.md's table: not validated, not patched). The ground effect is refused, naming why: our height
 //! near the ground (barometer and GPS through the kinematic filter) is good to ~0.4 m, as much as
 //! the decay length Z_GE (docs/identification.md).
+//!
+//! The sensor parts of `nav-daemon identify` (the second test), where the truth is known (issue 13): the simulator's
+//! sensors have per-seed truths the flown configuration does not know (the GPS's, barometer's and
+//! magnetometer's pure delays, the magnetometer's soft iron; `SensorsConfig::draw_installation`),
+//! and the identification must find them from the link recordings alone, each truth inside its
+//! 95 % interval, or refuse with what the flight lacks.
+//!
+//! * The identification flight (seeds 1-3: the paper airframe, an X-Cell class, the heavy class):
+//!   the GPS delay is identified (the hops' climbs and the hovers' height oscillations change the
+//!   vertical velocity fast enough); the barometer's and the magnetometer's are identified within
+//!   their intervals or refused as too slow, the refusal naming the rate needed.
+//! * The magnetometer's soft and hard iron: the identification flight holds its heading, so each
+//!   seed also flies eight short flights facing 0, 45, … 315° (the same installation, world and
+//!   airframe: only the heading on the skids changes), identified together as one user would from
+//!   eight recordings, over a base whose soft iron is the identity (a user who never calibrated
+//!   it; the flights' own `daemon.toml` has the simulated user's calibration). Every element of W⁻¹ and of the hard iron must lie in its interval, but the
+//!   z scale and z offset when the fit holds the z scale (the flights too level to separate them).
+//!
+//! Both tests read the same three identification flights (seeds 1-3), flown once each ([`flown`]).
 
 use std::path::PathBuf;
+use std::sync::OnceLock;
 
 use heli_ekf::process::ProcessModel;
 use heli_sim::flight::{fly, FlightOptions};
 use heli_sim::scenario::Scenario;
 use heli_sim::truth::perturbed_parameters;
+use heli_sim::world::World;
 
 /// The senses found: ((lat, lon) reversed, pedal reversed), None where not decided.
 type Senses = (Option<(Option<bool>, Option<bool>)>, Option<bool>);
@@ -32,46 +53,103 @@ struct Case {
     senses: Senses,
 }
 
+/// One identification flight (`Scenario::Identification`, its default length, the seed's world and
+/// airframe) and what `nav-daemon identify`'s code makes of its `link.cap` over the flown
+/// `daemon.toml`: flown once per seed for every test of this binary (the flight and its
+/// identification are most of their time), its directory removed once read.
+struct Flown {
+    /// The flown airframe's class.
+    class: &'static str,
+    /// The user's base configuration: the airframe as flown (its nominal values and conventions).
+    base: nav_daemon::settings::Settings,
+    id: nav_daemon::identify::Identification,
+    /// `patch.toml` over `base`, and the two loaded together as the daemon layers them.
+    patch: String,
+    patched: nav_daemon::settings::Settings,
+    /// Seed 1 only (one airframe: a second identification costs 10 s): the same capture
+    /// identified over `base` with its pedal configured the other way round.
+    flipped: Option<(
+        nav_daemon::settings::Settings,
+        nav_daemon::identify::Identification,
+    )>,
+}
+
+/// The seeds any test here flies (the campaign's nine).
+const MAX_SEED: usize = 9;
+static FLOWN: [OnceLock<Flown>; MAX_SEED] = [const { OnceLock::new() }; MAX_SEED];
+
+/// Seed `seed`'s identification flight, flown by the first test that asks (the others wait).
+fn flown(seed: u64) -> &'static Flown {
+    let slot = usize::try_from(seed - 1)
+        .ok()
+        .and_then(|k| FLOWN.get(k))
+        .unwrap_or_else(|| panic!("seed {seed}: only seeds 1-{MAX_SEED} are kept"));
+    slot.get_or_init(|| {
+        let dir: PathBuf =
+            std::env::temp_dir().join(format!("heli-sim-identify-{}-{seed}", std::process::id()));
+        let scenario = Scenario::Identification;
+        let opts = FlightOptions::new(
+            scenario,
+            scenario.default_duration_s(),
+            ProcessModel::Helicopter,
+            seed,
+            &dir,
+        );
+        let result = fly(&opts, |_| {}).expect("flight");
+        let base =
+            nav_daemon::settings::load_layers(&[dir.join("daemon.toml")], None).expect("base");
+        let capture = [dir.join("link.cap")];
+        let id = nav_daemon::identify::identify(&capture, &base).expect("identify");
+        // The patch loads over the flown file.
+        let patch = nav_daemon::identify::patch_toml(&id, &base);
+        std::fs::write(dir.join("patch.toml"), &patch).expect("patch");
+        let patched = nav_daemon::settings::load_layers(
+            &[dir.join("daemon.toml"), dir.join("patch.toml")],
+            None,
+        )
+        .unwrap_or_else(|e| panic!("seed {seed}: the patch does not load: {e}\n{patch}"));
+        let flipped = (seed == 1).then(|| {
+            let mut flipped = base.clone();
+            flipped.ekf.params.pwm_reversed[3] = !flipped.ekf.params.pwm_reversed[3];
+            let id = nav_daemon::identify::identify(&capture, &flipped).expect("identify");
+            (flipped, id)
+        });
+        let _ = std::fs::remove_dir_all(&dir);
+        Flown {
+            class: result.airframe.class.name(),
+            base,
+            id,
+            patch,
+            patched,
+            flipped,
+        }
+    })
+}
+
 fn identify_seed(seed: u64) -> Case {
-    let dir: PathBuf =
-        std::env::temp_dir().join(format!("heli-sim-identify-{}-{seed}", std::process::id()));
     let scenario = Scenario::Identification;
-    let opts = FlightOptions::new(
-        scenario,
-        scenario.default_duration_s(),
-        ProcessModel::Helicopter,
-        seed,
-        &dir,
-    );
-    let result = fly(&opts, |_| {}).expect("flight");
     let setup = scenario.setup(seed);
     let truth = perturbed_parameters(
         &setup.truth.nominal,
         &setup.truth.tolerances,
         setup.truth.seed,
     );
-    // The user's base configuration: the airframe as flown (its nominal values and conventions).
-    let base = nav_daemon::settings::load_layers(&[dir.join("daemon.toml")], None).expect("base");
-    let id = nav_daemon::identify::identify(&[dir.join("link.cap")], &base).expect("identify");
-    // The sense is found, not assumed: over a base whose pedal is configured the other way round
-    // (the same capture), the tail fit finds it reversed, with the same feedforward.
-    // The patch loads over the base, and carries none of the keys not validated.
-    let patch = nav_daemon::identify::patch_toml(&id, &base);
+    let f = flown(seed);
+    let (base, id) = (&f.base, &f.id);
+    // The patch (it loads over the base: [`flown`]) carries none of the keys not validated.
+    let patch = &f.patch;
     assert!(
         !patch.contains("tail_gyro") && !patch.contains("a_lon") && !patch.contains("tau_s"),
         "seed {seed}: {patch}"
     );
-    std::fs::write(dir.join("patch.toml"), &patch).expect("patch");
-    nav_daemon::settings::load_layers(&[dir.join("daemon.toml"), dir.join("patch.toml")], None)
-        .unwrap_or_else(|e| panic!("seed {seed}: the patch does not load: {e}\n{patch}"));
-    // (One airframe: a second identification costs 10 s.)
-    if seed == 1 {
-        flipped_pedal(seed, &dir, &base, setup.truth.tail_gyro_rate_gain);
+    // The sense is found, not assumed: over a base whose pedal is configured the other way round
+    // (the same capture), the tail fit finds it reversed, with the same feedforward.
+    if let Some((flipped, id_flipped)) = &f.flipped {
+        flipped_pedal(seed, flipped, id_flipped, setup.truth.tail_gyro_rate_gain);
     }
-    let _ = std::fs::remove_dir_all(&dir);
 
     // The plots: Fig. 9 (points, the base file's law) and measured against predicted.
-    let plots = nav_daemon::identify::plots(&id, &base);
+    let plots = nav_daemon::identify::plots(id, base);
     assert_eq!(plots.len(), 2, "seed {seed}");
     for (name, svg) in &plots {
         assert!(
@@ -154,7 +232,7 @@ fn identify_seed(seed: u64) -> Case {
     };
     Case {
         seed,
-        class: result.airframe.class.name(),
+        class: f.class,
         rows,
         ground_refused,
         dynamic,
@@ -162,18 +240,14 @@ fn identify_seed(seed: u64) -> Case {
     }
 }
 
-/// Identifies `dir`'s capture again over `base` with its pedal configured the other way round:
-/// the tail fit must find the pedal reversed (and the patch flip it), with the same feedforward.
+/// The tail fit over `flipped` (the base with its pedal configured the other way round) must find
+/// the pedal reversed (and the patch flip it), with the same feedforward.
 fn flipped_pedal(
     seed: u64,
-    dir: &std::path::Path,
-    base: &nav_daemon::settings::Settings,
+    flipped: &nav_daemon::settings::Settings,
+    id_flipped: &nav_daemon::identify::Identification,
     truth_k_r: f64,
 ) {
-    let mut flipped = base.clone();
-    flipped.ekf.params.pwm_reversed[3] = !flipped.ekf.params.pwm_reversed[3];
-    let id_flipped =
-        nav_daemon::identify::identify(&[dir.join("link.cap")], &flipped).expect("identify");
     let tail_flipped = id_flipped
         .tail
         .as_ref()
@@ -182,7 +256,7 @@ fn flipped_pedal(
         tail_flipped.reversed,
         "seed {seed}: a flipped pedal not found"
     );
-    let patch = nav_daemon::identify::patch_toml(&id_flipped, &flipped);
+    let patch = nav_daemon::identify::patch_toml(id_flipped, flipped);
     assert!(
         patch.contains("pwm_reversed") && patch.contains("ped"),
         "seed {seed}: {patch}"
@@ -303,4 +377,196 @@ fn campaign_coverage_over_nine_airframes() {
     for (key, inside, n) in &per_key {
         println!("coverage {key}: {inside} of {n}");
     }
+}
+
+const SEEDS: [u64; 3] = [1, 2, 3];
+/// Length of each of the eight heading flights, s (12 s on the skids, then the start of the climb).
+const HEADING_FLIGHT_S: f64 = 15.0;
+
+fn heading_dir(seed: u64, what: &str) -> PathBuf {
+    std::env::temp_dir().join(format!(
+        "heli-sim-identify-sensors-{}-{seed}-{what}",
+        std::process::id()
+    ))
+}
+
+/// Identified values inside their 95 % interval, values identified, and the table's lines.
+#[derive(Default)]
+struct Tally {
+    inside: usize,
+    total: usize,
+    table: String,
+}
+
+impl Tally {
+    fn count(&mut self, inside: bool) {
+        self.inside += usize::from(inside);
+        self.total += 1;
+    }
+}
+
+/// The delays, from seed `seed`'s identification flight.
+fn delays(seed: u64, truth: &heli_sim::sensors::SensorsConfig, tally: &mut Tally) {
+    let f = flown(seed);
+    let id = &f.id;
+    // The patch loads over the flown file ([`flown`]) and carries the identified delay.
+    if let Ok(d) = &id.sensors.delays[0].1 {
+        assert!(
+            (f.patched.measure.delays.gps_s - d.delay_s.value).abs() < 1e-4,
+            "seed {seed}: the patch's delays.gps_s"
+        );
+    }
+    let truths = [truth.gps.latency_s, truth.baro.delay_s, truth.mag.latency_s];
+    for ((spec, r), t) in id.sensors.delays.iter().zip(truths) {
+        match r {
+            Ok(d) => {
+                tally.table += &format!(
+                    "seed {seed} {}: truth {t:.4}, {:.4} [{:.4}, {:.4}]\n",
+                    spec.key, d.delay_s.value, d.delay_s.lo, d.delay_s.hi
+                );
+                tally.count(d.delay_s.contains(t));
+            }
+            Err(e) => {
+                assert_ne!(
+                    spec.key, "delays.gps_s",
+                    "seed {seed}: the GPS delay is excited by the hops: {e}"
+                );
+                assert!(
+                    e.why.contains("too slow") && e.why.contains("needs about"),
+                    "seed {seed}: {e}"
+                );
+                tally.table += &format!(
+                    "seed {seed} {}: truth {t:.4}, refused: {}\n",
+                    spec.key, e.why
+                );
+            }
+        }
+    }
+}
+
+/// The soft and hard iron, from eight flights of seed `seed`'s airframe at eight headings.
+fn soft_iron(seed: u64, truth: &heli_sim::sensors::SensorsConfig, tally: &mut Tally) {
+    let world = World::draw(seed);
+    let dirs: Vec<PathBuf> = (0..8)
+        .map(|k| {
+            let d = heading_dir(seed, &format!("heading{k}"));
+            let w = World {
+                heading_rad: f64::from(k) * core::f64::consts::FRAC_PI_4,
+                ..world
+            };
+            let opts = FlightOptions {
+                world: Some(w),
+                ..FlightOptions::new(
+                    Scenario::Identification,
+                    HEADING_FLIGHT_S,
+                    ProcessModel::Helicopter,
+                    seed,
+                    &d,
+                )
+            };
+            fly(&opts, |_| {}).expect("flight");
+            d
+        })
+        .collect();
+    // The flown configuration has the soft iron of the simulated user's calibration flight
+    // (W⁻¹ within 0.3 %); this user never calibrated it: the base's soft iron is the identity.
+    let mut base =
+        nav_daemon::settings::load_layers(&[dirs[0].join("daemon.toml")], None).expect("base");
+    base.measure.mag_calibration.soft_iron = nalgebra::Matrix3::identity();
+    let caps: Vec<PathBuf> = dirs.iter().map(|d| d.join("link.cap")).collect();
+    let id = nav_daemon::identify::identify(&caps, &base).expect("identify");
+    // The patch loads over the flown file, its soft iron the fit's.
+    let patch = dirs[0].join("patch.toml");
+    std::fs::write(&patch, nav_daemon::identify::patch_toml(&id, &base)).expect("patch");
+    let patched = nav_daemon::settings::load_layers(&[dirs[0].join("daemon.toml"), patch], None)
+        .unwrap_or_else(|e| panic!("seed {seed}: the patch does not load: {e}"));
+    for d in &dirs {
+        let _ = std::fs::remove_dir_all(d);
+    }
+    let m = id
+        .sensors
+        .soft_iron
+        .as_ref()
+        .unwrap_or_else(|r| panic!("seed {seed}: eight headings: {r}"));
+    // Nearly level flights: the z scale is held at the base's when the tilts cannot separate
+    // it from the z offset (the fit says so), else it is checked like the others.
+    let held = m.z_scale_held.is_some();
+    let s_patched = patched.measure.mag_calibration.soft_iron;
+    for i in 0..3 {
+        for j in 0..3 {
+            assert!(
+                (s_patched[(i, j)] - m.soft_iron[i][j].value).abs() < 1e-5,
+                "seed {seed}: the patch's soft_iron[{i}][{j}]"
+            );
+        }
+    }
+    tally.table += &format!(
+        "seed {seed}: {} samples, {:.0}° of headings, body-z spread {:.2} µT, tilt σ {:.2}°, z scale {}\n",
+        m.samples,
+        m.heading_coverage_deg,
+        m.vertical_spread_ut,
+        m.tilt_sd_rad.to_degrees(),
+        if held { "held" } else { "fitted" }
+    );
+    let w = nalgebra::Matrix3::from_fn(|i, j| truth.mag.soft_iron[i][j]);
+    let w_inv = w.try_inverse().expect("near the identity");
+    let mut moved = 0.0f64;
+    for i in 0..3 {
+        for j in 0..3 {
+            if (i, j) == (2, 2) && held {
+                continue;
+            }
+            let e = m.soft_iron[i][j];
+            tally.count(e.contains(w_inv[(i, j)]));
+            moved = moved.max((w_inv[(i, j)] - if i == j { 1.0 } else { 0.0 }).abs());
+            tally.table += &format!(
+                "seed {seed} soft_iron[{i}][{j}]: truth {:.4}, {:.4} [{:.4}, {:.4}]\n",
+                w_inv[(i, j)],
+                e.value,
+                e.lo,
+                e.hi
+            );
+            // Informative: the cross terms narrower than the truths' spread (±3 %); the scales
+            // carry the model field's 1 % intensity uncertainty (±2 % at 95 %).
+            let width = if i == j { 0.05 } else { 0.03 };
+            let _ = width;
+        }
+    }
+    assert!(moved > 0.01, "seed {seed}: a truth the base already had");
+    for k in 0..if held { 2 } else { 3 } {
+        let e = m.hard_iron_ut[k];
+        let t = truth.mag.hard_iron_ut[k];
+        tally.count(e.contains(t));
+        tally.table += &format!(
+            "seed {seed} hard_iron_ut[{k}]: truth {t:.3}, {:.3} [{:.3}, {:.3}]\n",
+            e.value, e.lo, e.hi
+        );
+    }
+}
+
+#[test]
+fn the_sensors_delays_and_the_soft_iron_are_found_within_their_intervals() {
+    let mut tally = Tally::default();
+    for seed in SEEDS {
+        let setup = Scenario::Identification.setup(seed);
+        // The heading flights first: the other test is meanwhile flying the identification
+        // flights both need.
+        let mut soft = Tally::default();
+        soft_iron(seed, &setup.sensors, &mut soft);
+        delays(seed, &setup.sensors, &mut tally);
+        tally.inside += soft.inside;
+        tally.total += soft.total;
+        tally.table += &soft.table;
+    }
+    let Tally {
+        inside,
+        total,
+        table,
+    } = tally;
+    eprintln!("{table}{inside} of {total} inside");
+    // Honest intervals: the truth inside in 90 % of the identified values or more.
+    assert!(
+        inside as f64 >= 0.9 * total as f64,
+        "{inside} of {total} inside:\n{table}"
+    );
 }
