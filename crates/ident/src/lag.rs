@@ -37,6 +37,41 @@ pub fn lag(u: &[f64], t_s: &[f64], tau_s: f64) -> Vec<f64> {
     y
 }
 
+/// The regression rows' windows, as the rotor's and the tail's fits take them: runs of `frames`
+/// frame intervals (`frames + 1` frames, the last one too: the rate equations difference the gyros
+/// over [k, k + frames]) whose frames are all `usable` and none more than 50 ms after the one
+/// before (a lost frame would stretch the window). Their first indices, not overlapping.
+pub fn windows(t_s: &[f64], usable: &[bool], frames: usize) -> Vec<usize> {
+    let mut out = Vec::new();
+    let mut k = 0;
+    while k + frames < t_s.len() {
+        let ok = (k..=k + frames).all(|i| usable[i])
+            && (k + 1..=k + frames).all(|i| t_s[i] - t_s[i - 1] < 0.05);
+        if ok {
+            out.push(k);
+            k += frames;
+        } else {
+            k += 1;
+        }
+    }
+    out
+}
+
+/// The trapezoid mean of `x` over the window [k, k + frames] of the sample times `t_s`.
+pub fn window_mean(x: &[f64], t_s: &[f64], k: usize, frames: usize) -> f64 {
+    let mut s = 0.0;
+    for i in k..k + frames {
+        s += 0.5 * (x[i] + x[i + 1]) * (t_s[i + 1] - t_s[i]);
+    }
+    s / (t_s[k + frames] - t_s[k])
+}
+
+/// `x`'s mean slope over the window [k, k + frames]: the rate equations' left side (a gyro's
+/// difference over the window, which cancels the rotor's vibration as the means do).
+pub fn window_slope(x: &[f64], t_s: &[f64], k: usize, frames: usize) -> f64 {
+    (x[k + frames] - x[k]) / (t_s[k + frames] - t_s[k])
+}
+
 /// A log-spaced grid of `n` points over [lo, hi].
 pub fn log_grid(lo: f64, hi: f64, n: usize) -> Vec<f64> {
     let n = n.max(2);

@@ -34,7 +34,10 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::lag::{delta_method, deviance, lag, log_grid, newey_west, CHI2_1_95, HAC_LAGS};
+use crate::lag::{
+    delta_method, deviance, lag, log_grid, newey_west, window_mean, window_slope, windows,
+    CHI2_1_95, HAC_LAGS,
+};
 use crate::stats::{least_squares, Fit};
 use crate::{Estimate, Refusal, Sample};
 
@@ -247,24 +250,6 @@ fn zero_on_ground(s: &Sample, x: f64) -> f64 {
     }
 }
 
-/// The windows of [`WINDOW_FRAMES`] usable frames in a row: their first indices.
-fn windows(sig: &Signals) -> Vec<usize> {
-    let mut out = Vec::new();
-    let mut k = 0;
-    // The frame after the window too: the rate equations difference the gyros over [k, k + W].
-    while k + WINDOW_FRAMES < sig.t.len() {
-        let ok = (k..=k + WINDOW_FRAMES).all(|i| sig.usable[i])
-            && (k + 1..=k + WINDOW_FRAMES).all(|i| sig.t[i] - sig.t[i - 1] < 0.05);
-        if ok {
-            out.push(k);
-            k += WINDOW_FRAMES;
-        } else {
-            k += 1;
-        }
-    }
-    out
-}
-
 fn mean(x: &[f64], k: usize) -> f64 {
     x[k..k + WINDOW_FRAMES].iter().sum::<f64>() / WINDOW_FRAMES as f64
 }
@@ -346,24 +331,16 @@ fn design_rate(
         cross.clone(),
         cross_r,
     ];
-    let trapezoid = |x: &[f64], k: usize| {
-        let mut s = 0.0;
-        for i in k..k + WINDOW_FRAMES {
-            s += 0.5 * (x[i] + x[i + 1]) * (t[i + 1] - t[i]);
-        }
-        s / (t[k + WINDOW_FRAMES] - t[k])
-    };
     let p = cols.len() + 1;
     let x = DMatrix::from_fn(win.len(), p, |i, j| {
         if j + 1 == p {
             1.0
         } else {
-            trapezoid(&cols[j], win[i])
+            window_mean(&cols[j], t, win[i], WINDOW_FRAMES)
         }
     });
     let y = DVector::from_fn(win.len(), |i, _| {
-        let k = win[i];
-        (rate[k + WINDOW_FRAMES] - rate[k]) / (t[k + WINDOW_FRAMES] - t[k])
+        window_slope(rate, t, win[i], WINDOW_FRAMES)
     });
     (x, y)
 }
@@ -399,7 +376,7 @@ pub fn fit(
         "airframe.y_ped_mps2_per_us",
     ];
     let sig = signals(samples, ch, delta_ped);
-    let win = windows(&sig);
+    let win = windows(&sig.t, &sig.usable, WINDOW_FRAMES);
     let seconds = |n: usize| n as f64 * WINDOW_FRAMES as f64 / 75.0;
     if win.len() < MIN_ROWS {
         return Err(Refusal {

@@ -23,13 +23,16 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::lag::{delta_method, deviance, lag, log_grid, newey_west, CHI2_1_95, HAC_LAGS};
+use crate::lag::{
+    delta_method, deviance, lag, log_grid, newey_west, window_mean, window_slope, windows,
+    CHI2_1_95, HAC_LAGS,
+};
 use crate::stats::{least_squares, Fit};
 use crate::{Estimate, Refusal, Sample};
 
-/// Frames per regression row: six, two periods of the rotor's 25 Hz vibration (the gyro's
-/// difference over the window and the means cancel it), as [`crate::rotor::WINDOW_FRAMES`].
-pub const WINDOW_FRAMES: usize = 6;
+/// Frames per regression row: the rotor's [`crate::rotor::WINDOW_FRAMES`] (six, two periods of the
+/// rotor's 25 Hz vibration: the gyro's difference over the window and the means cancel it).
+pub const WINDOW_FRAMES: usize = crate::rotor::WINDOW_FRAMES;
 /// Rows at which the fit starts: 10 s.
 pub const MIN_ROWS: usize = 125;
 /// The pedal order's spread below which it is not excited, µs (1σ).
@@ -177,31 +180,6 @@ fn signals(samples: &[Sample], ch: &PedalChannel) -> Signals {
     }
 }
 
-fn windows(sig: &Signals) -> Vec<usize> {
-    let mut out = Vec::new();
-    let mut k = 0;
-    while k + WINDOW_FRAMES < sig.t.len() {
-        let ok = (k..=k + WINDOW_FRAMES).all(|i| sig.usable[i])
-            && (k + 1..=k + WINDOW_FRAMES).all(|i| sig.t[i] - sig.t[i - 1] < 0.05);
-        if ok {
-            out.push(k);
-            k += WINDOW_FRAMES;
-        } else {
-            k += 1;
-        }
-    }
-    out
-}
-
-/// The trapezoid mean of `x` over the window's interval [k, k + W].
-fn mean(x: &[f64], k: usize, t: &[f64]) -> f64 {
-    let mut s = 0.0;
-    for i in k..k + WINDOW_FRAMES {
-        s += 0.5 * (x[i] + x[i + 1]) * (t[i + 1] - t[i]);
-    }
-    s / (t[k + WINDOW_FRAMES] - t[k])
-}
-
 /// The tail servo's δ in the base sense of the order: S[L_c[order]] and S[r] (gyro), or
 /// S[order] (servo).
 fn servo_inputs(sig: &Signals, ch: &PedalChannel, cutoff_hz: Option<f64>) -> (Vec<f64>, Vec<f64>) {
@@ -233,12 +211,11 @@ fn design(
         if j + 1 == p {
             1.0
         } else {
-            mean(&cols[j], win[i], t)
+            window_mean(&cols[j], t, win[i], WINDOW_FRAMES)
         }
     });
     let y = DVector::from_fn(win.len(), |i, _| {
-        let k = win[i];
-        (sig.r[k + WINDOW_FRAMES] - sig.r[k]) / (t[k + WINDOW_FRAMES] - t[k])
+        window_slope(&sig.r, t, win[i], WINDOW_FRAMES)
     });
     (x, y)
 }
@@ -254,7 +231,7 @@ pub fn fit(samples: &[Sample], ch: &PedalChannel) -> Result<TailFit, Refusal> {
         all_keys.push("airframe.tail_gyro_rate_gain_us_per_radps");
     }
     let sig = signals(samples, ch);
-    let win = windows(&sig);
+    let win = windows(&sig.t, &sig.usable, WINDOW_FRAMES);
     let seconds = |n: usize| n as f64 * WINDOW_FRAMES as f64 / 75.0;
     if win.len() < MIN_ROWS {
         return Err(Refusal {
@@ -267,7 +244,10 @@ pub fn fit(samples: &[Sample], ch: &PedalChannel) -> Result<TailFit, Refusal> {
         });
     }
     let spread = |x: &[f64]| {
-        let v: Vec<f64> = win.iter().map(|&k| mean(x, k, &sig.t)).collect();
+        let v: Vec<f64> = win
+            .iter()
+            .map(|&k| window_mean(x, &sig.t, k, WINDOW_FRAMES))
+            .collect();
         let m = v.iter().sum::<f64>() / v.len() as f64;
         (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
     };
