@@ -18,19 +18,31 @@ fn num(v: f64) -> String {
     }
 }
 
+/// Whether `line` is the header of the table `name` (`[name]`, perhaps with a comment after it).
+/// An array's continuation line starts with a digit, a sign or another bracket, not a name.
+fn is_header_of(line: &str, name: &str) -> Option<bool> {
+    let t = line.trim();
+    let is_header = t.starts_with('[') && t[1..].starts_with(|c: char| c.is_ascii_alphabetic());
+    is_header.then(|| {
+        let header = format!("[{name}]");
+        t == header || t.starts_with(&format!("{header} "))
+    })
+}
+
+/// Whether `base` (a configuration file's text) has a section `name` (e.g. `"magnetometer"`).
+pub fn has_section(base: &str, name: &str) -> bool {
+    base.lines()
+        .any(|line| is_header_of(line, name) == Some(true))
+}
+
 /// `base` (a configuration file's text) with its section `name` (e.g. `"airframe"`) removed and
 /// `section` (a whole `[name]` section's text) appended.
 pub fn replace_section(base: &str, name: &str, section: &str) -> String {
-    let header = format!("[{name}]");
     let mut out = String::new();
     let mut skipping = false;
     for line in base.lines() {
-        let t = line.trim();
-        // A table header: `[name]` with a name (an array's continuation line starts with a digit,
-        // a sign or another bracket).
-        let is_header = t.starts_with('[') && t[1..].starts_with(|c: char| c.is_ascii_alphabetic());
-        if is_header {
-            skipping = t == header || t.starts_with(&format!("{header} "));
+        if let Some(this) = is_header_of(line, name) {
+            skipping = this;
         }
         if !skipping {
             out.push_str(line);
@@ -179,5 +191,19 @@ mod tests {
         assert_eq!(cfg.serial.baud, shipped.serial.baud);
         let headers = |h: &str| text.lines().filter(|l| l.trim() == h).count();
         assert_eq!((headers("[airframe]"), headers("[magnetometer]")), (1, 1));
+    }
+
+    #[test]
+    fn a_section_is_found_by_its_header_only() {
+        assert!(has_section(SHIPPED, "magnetometer") && has_section(SHIPPED, "airframe"));
+        let without = replace_section(SHIPPED, "magnetometer", "");
+        assert!(!has_section(&without, "magnetometer"), "{without}");
+        // A key of that name, an array's continuation line, another table: not its header.
+        let text = "magnetometer = 1\n[other]\nx = [\n[1.0],\n]\n[magnetometers]\n";
+        assert!(!has_section(text, "magnetometer"));
+        assert!(has_section(
+            "[magnetometer] # calibrated 2026-12-01\n",
+            "magnetometer"
+        ));
     }
 }

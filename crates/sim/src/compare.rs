@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use heli_ekf::process::ProcessModel;
 use serde_json::Value;
 
-use crate::flight::{fly, FlightOptions};
+use crate::flight::{fly, FlightOptions, MagCalibrationFrom};
 use crate::scenario::Scenario;
 
 /// What to compare.
@@ -571,6 +571,7 @@ pub fn compare(
                     airframe: None,
                     gap: None,
                     mavlink: None,
+                    mag_calibration: MagCalibrationFrom::Installation,
                 };
                 reports[j].push(fly_report(&flight, |_| {})?);
             }

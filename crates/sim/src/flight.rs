@@ -59,6 +59,27 @@ pub struct FlightOptions {
     /// then runs at the wall clock's pace, so that the ground station sees a helicopter in real
     /// time and its commands reach it in time.
     pub mavlink: Option<heli_config::Endpoint>,
+    /// Where the daemon's `[magnetometer]` calibration comes from (default
+    /// [`MagCalibrationFrom::Installation`]).
+    pub mag_calibration: MagCalibrationFrom,
+}
+
+/// Where the flown `daemon.toml`'s `[magnetometer]` section (the soft and hard iron the daemon
+/// corrects the magnetometer with) comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MagCalibrationFrom {
+    /// The calibration the simulated user flew for this flight's installation
+    /// ([`crate::scenario::Setup::mag_calibration`]), written over the configuration's own: the
+    /// simulator draws the magnetometer's soft and hard iron per seed, and a configuration file
+    /// (the shipped one, an airframe's) cannot know them: without it the heading is off by the
+    /// uncorrected soft iron (docs/simulation.md). What every flight of the simulator's own
+    /// (tests, `compare`, `campaign`) flies.
+    #[default]
+    Installation,
+    /// The configuration file's own `[magnetometer]`, as given (a user's `--config`: e.g. the soft
+    /// and hard iron `nav-daemon identify` patched in, to fly what it found); the installation's
+    /// where the file has none, or no file was given.
+    Config,
 }
 
 /// A stretch of simulated time over which no byte of the MCU's frames reaches the daemon (and so
@@ -111,6 +132,7 @@ impl FlightOptions {
             airframe: None,
             gap: None,
             mavlink: None,
+            mag_calibration: MagCalibrationFrom::Installation,
         }
     }
 }
@@ -246,7 +268,7 @@ impl Outputs {
 }
 
 /// The daemon's configuration as flown, in the output directory: the airframe file with the
-/// simulated installation's magnetometer calibration (`nav-daemon replay --config` it with
+/// simulated installation's magnetometer calibration (or the file's own: [`MagCalibrationFrom`]) (`nav-daemon replay --config` it with
 /// `link.cap`).
 pub const DAEMON_CONFIG: &str = "daemon.toml";
 
@@ -265,12 +287,15 @@ pub fn fly(
     // The daemon's configuration as flown, written beside the recordings (so that they replay to
     // the same estimate) and loaded from there: the given file, or the shipped one with the flown
     // airframe's nominal parameters and conventions (what its owner configures), and in both the
-    // magnetometer calibration the simulated user flew for this installation.
+    // magnetometer calibration the simulated user flew for this installation (unless
+    // `mag_calibration` keeps the given file's).
     let base = match &opts.config {
         None => nav_daemon::settings::shipped_text().to_owned(),
         Some(p) => std::fs::read_to_string(p).map_err(|e| FlightError::Io(p.clone(), e))?,
     };
-    use heli_config::write::{airframe_section, magnetometer_section, replace_section};
+    use heli_config::write::{
+        airframe_section, has_section, magnetometer_section, replace_section,
+    };
     let text = match &opts.config {
         None => replace_section(
             &base,
@@ -285,11 +310,17 @@ pub fn fly(
         ),
         Some(_) => base,
     };
-    let text = replace_section(
-        &text,
-        "magnetometer",
-        &magnetometer_section(&setup.mag_calibration),
-    );
+    let keep_config = opts.mag_calibration == MagCalibrationFrom::Config
+        && opts.config.is_some()
+        && has_section(&text, "magnetometer");
+    let text = match keep_config {
+        true => text,
+        false => replace_section(
+            &text,
+            "magnetometer",
+            &magnetometer_section(&setup.mag_calibration),
+        ),
+    };
     std::fs::create_dir_all(&opts.out_dir).map_err(|e| FlightError::Io(opts.out_dir.clone(), e))?;
     let flown = opts.out_dir.join(DAEMON_CONFIG);
     std::fs::write(&flown, text).map_err(|e| FlightError::Io(flown.clone(), e))?;
@@ -718,4 +749,68 @@ fn baro_altitude(words: &[u16; 4], d1: u16, d2: u16, qnh_pa: f64) -> Option<f64>
     let r = heli_sensors::ms5534::measure(&cal, d1, d2, &heli_sensors::ms5534::Limits::OPERATING)
         .ok()?;
     heli_sensors::ms5534::altitude_m(r.pressure_pa(), qnh_pa)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use heli_config::write::{magnetometer_section, replace_section};
+
+    /// The `[magnetometer]` section of the flown `daemon.toml` in `dir`.
+    fn flown_magnetometer(dir: &Path) -> String {
+        let text = std::fs::read_to_string(dir.join(DAEMON_CONFIG)).expect("daemon.toml");
+        let start = text
+            .find("[magnetometer]")
+            .expect("a [magnetometer] section");
+        let rest = &text[start..];
+        let end = rest[1..].find("\n[").map_or(rest.len(), |k| k + 2);
+        rest[..end].trim_end().to_owned()
+    }
+
+    #[test]
+    fn a_given_config_keeps_its_magnetometer_calibration_unless_told_otherwise() {
+        let root = std::env::temp_dir().join(format!("heli-sim-mag-from-{}", std::process::id()));
+        std::fs::create_dir_all(&root).expect("dir");
+        // A user's file with a calibration of its own (what `nav-daemon identify` patched in).
+        let own = heli_config::MagCalibration {
+            hard_iron_t: nalgebra::Vector3::new(0.25e-6, -0.5e-6, 0.125e-6),
+            soft_iron: nalgebra::Matrix3::new(1.02, 0.01, 0.0, 0.01, 0.98, 0.0, 0.0, 0.0, 1.0),
+        };
+        let shipped = nav_daemon::settings::shipped_text();
+        let with_own = root.join("own.toml");
+        let own_section = magnetometer_section(&own);
+        std::fs::write(
+            &with_own,
+            replace_section(shipped, "magnetometer", &own_section),
+        )
+        .expect("own.toml");
+        let without = root.join("none.toml");
+        std::fs::write(&without, replace_section(shipped, "magnetometer", "")).expect("none.toml");
+        let installation = magnetometer_section(&Scenario::Hover.setup(1).mag_calibration);
+        assert_ne!(own_section, installation);
+        for (config, from, expected) in [
+            (Some(&with_own), MagCalibrationFrom::Config, &own_section),
+            (
+                Some(&with_own),
+                MagCalibrationFrom::Installation,
+                &installation,
+            ),
+            (Some(&without), MagCalibrationFrom::Config, &installation),
+            (None, MagCalibrationFrom::Config, &installation),
+        ] {
+            let dir = root.join(format!("{from:?}-{}", config.is_some()));
+            let opts = FlightOptions {
+                config: config.cloned(),
+                mag_calibration: from,
+                ..FlightOptions::new(Scenario::Hover, 0.5, ProcessModel::Helicopter, 1, &dir)
+            };
+            fly(&opts, |_| {}).expect("flight");
+            assert_eq!(
+                flown_magnetometer(&dir),
+                expected.trim_end(),
+                "{config:?} {from:?}"
+            );
+        }
+        let _ = std::fs::remove_dir_all(&root);
+    }
 }

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use heli_sim::compare::{compare, CompareOptions};
-use heli_sim::flight::{fly, FlightOptions, FlightResult};
+use heli_sim::flight::{fly, FlightOptions, FlightResult, MagCalibrationFrom};
 use heli_sim::replay::{replay_capture, ReplayOptions, SensorLineBauds};
 use heli_sim::scenario::Scenario;
 use nav_daemon::settings::ModelArg as Model;
@@ -75,6 +75,11 @@ enum Command {
         /// udpin:HOST:PORT); the flight then runs in real time.
         #[arg(long, value_parser = heli_config::Endpoint::parse)]
         mavlink: Option<heli_config::Endpoint>,
+        /// Where the daemon's [magnetometer] calibration comes from: the simulated installation's
+        /// (the calibration its user flew; the default without --config) or the --config file's
+        /// own (the default with it; the installation's if the file has no [magnetometer]).
+        #[arg(long, value_enum)]
+        mag_calibration: Option<MagFrom>,
     },
     /// Fly every scenario with both process models (and PX4 EKF2 beside them with --peer-px4) and
     /// write one markdown table per scenario to OUT/compare.md (the tables of docs/simulation.md).
@@ -185,6 +190,13 @@ fn parse_seeds(text: &str) -> Result<Vec<u64>, String> {
     Ok(seeds)
 }
 
+/// `fly --mag-calibration`: [`MagCalibrationFrom`].
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum MagFrom {
+    Installation,
+    Config,
+}
+
 fn main() -> ExitCode {
     match Cli::parse().command {
         Command::Fly {
@@ -202,6 +214,7 @@ fn main() -> ExitCode {
             gap_at_s,
             gap_s,
             mavlink,
+            mag_calibration,
         } => {
             let gap = match (gap_at_s, gap_s) {
                 (Some(at_s), Some(duration_s)) => {
@@ -257,12 +270,19 @@ fn main() -> ExitCode {
                 model: model.into(),
                 out_dir: out.clone(),
                 progress_every_s: (duration_s / 200.0).max(0.5),
-                config,
                 peer_px4,
                 world: Some(world),
                 airframe,
                 gap,
                 mavlink,
+                // A user's --config is flown as given, its own calibration included.
+                mag_calibration: match (mag_calibration, &config) {
+                    (Some(MagFrom::Installation), _) | (None, None) => {
+                        MagCalibrationFrom::Installation
+                    }
+                    (Some(MagFrom::Config), _) | (None, Some(_)) => MagCalibrationFrom::Config,
+                },
+                config,
             };
             let result: Result<FlightResult, _> = fly(&opts, |t| progress_bar(t, duration_s));
             eprintln!();

@@ -19,8 +19,9 @@
 //! - **kinematic**: the strapdown baseline over BASE;
 //! - **base, replayed**, **base + patch, replayed** (without its magnetometer keys) and **base +
 //!   patch with magnetometer, replayed**: the base flight's pin capture replayed
-//!   (`heli_sim::replay`) with BASE and with BASE + patch: a flight writes the
-//!   installation's `[magnetometer]` over any `--config`, so only a replay carries the patch's
+//!   (`heli_sim::replay`) with BASE and with BASE + patch: these flights write the
+//!   installation's `[magnetometer]` over any config (`FlightOptions::mag_calibration` at its
+//!   default, as the paper file's column needs), so only a replay carries the patch's
 //!   soft and hard iron; BASE replayed is the control (it should give the base flight's figures).
 //!
 //! It prints the table docs/identification.md carries. Run:
@@ -256,7 +257,7 @@ fn measure(seed: u64, root: &Path) -> Airframe {
                 // Same airframe, same installation: the flight's own daemon.toml is BASE.
                 let flown = std::fs::read_to_string(dir.join("daemon.toml")).expect("daemon.toml");
                 assert_eq!(flown, base_text, "seed {seed}: not the identified airframe");
-                // A flight writes the installation's [magnetometer] over any --config, so the
+                // These flights write the installation's [magnetometer] over any config, so the
                 // patch's magnetometer keys reach the filter only in a replay of the flight's
                 // pins (open loop: the scenarios' pilot flies on the truth), with BASE as the
                 // replay's control.
