@@ -36,7 +36,7 @@ os.environ["MAVLINK20"] = "1"
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import run as e2e  # noqa: E402  (helpers only, its main() is not run)
 import stall  # noqa: E402  (its Wire and --stream mode)
-from run import Frame, crc, fifo, free_port, normal, parse_frames, quiet, rt_available  # noqa: E402
+from run import Frame, crc, fifo, normal, parse_frames, quiet, rt_available  # noqa: E402
 
 ROOT, BOARD, ELF = e2e.ROOT, e2e.BOARD, e2e.ELF
 # Schedule, capture s (the streamer's clock): the start-up sequencer ends at ~4.8 s.
@@ -148,17 +148,18 @@ def main():
         fifo(PRIO["runner"])
 
     # ---- QEMU: link (USART1), IMU, GPS, magnetometer, radio (UART5), in -serial order ------------
-    link_port, radio_port = free_port(), free_port()
-    ports = [free_port() for _ in range(3)]
+    served = [e2e.serial_socket() for _ in range(5)]   # bound here, served by QEMU (run.py)
+    link_port, *ports, radio_port = [x.getsockname()[1] for x in served]
     cmd = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none",
-           "-semihosting-config", "enable=on,target=native", "-kernel", args.elf,
-           "-serial", f"tcp:127.0.0.1:{link_port},server=on,wait=on,nodelay=on"]
-    for p in ports:
-        cmd += ["-serial", f"tcp:127.0.0.1:{p},server=on,wait=on"]
-    cmd += ["-serial", f"tcp:127.0.0.1:{radio_port},server=on,wait=on,nodelay=on"]
+           "-semihosting-config", "enable=on,target=native", "-kernel", args.elf]
+    for k, x in enumerate(served):
+        cmd += e2e.serial_args(x, nodelay=k in (0, 4))   # the link and the radio: nodelay
     qemu = subprocess.Popen(cmd, stdout=open(os.path.join(W, "qemu.raw"), "wb"),
                             stderr=open(os.path.join(W, "qemu.err"), "wb"),
+                            pass_fds=[x.fileno() for x in served],
                             preexec_fn=(lambda: fifo(PRIO["qemu"])) if rt else None)
+    for x in served:
+        x.close()   # QEMU's now
     procs.append(qemu)
 
     def connect(port):

@@ -87,12 +87,24 @@ def crc(b):
     return binascii.crc_hqx(bytes(b), 0xFFFF)
 
 
-def free_port():
+def serial_socket():
+    """A TCP socket bound to a port the kernel picks on 127.0.0.1, for QEMU to serve one of its
+    -serial lines on (`serial_args`; QEMU inherits it: Popen(pass_fds=...)); its port is
+    `.getsockname()[1]`. The port is ours from the bind on: one found free and released first
+    could be taken by another process before QEMU bound it. Not listening: QEMU listens on it when
+    it reaches that -serial, as with `tcp:HOST:PORT,server=on`, so a connection is refused until
+    QEMU waits for it."""
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
+    return s
+
+
+def serial_args(sock, nodelay=False):
+    """QEMU's arguments for a -serial served on `sock` (`serial_socket`), waiting at start-up for
+    its connection (wait=on)."""
+    fd = sock.fileno()
+    opts = f"socket,id=tcp{fd},fd={fd},server=on,wait=on" + (",nodelay=on" if nodelay else "")
+    return ["-chardev", opts, "-serial", f"chardev:tcp{fd}"]
 
 
 def read_capture(path):
@@ -333,18 +345,22 @@ def main():
         fifo(PRIO["runner"])  # threads and children inherit it; children raise their own
 
     # ---- QEMU ----------------------------------------------------------------------------------
-    ports = [free_port() for _ in range(3)]
+    socks = [serial_socket() for _ in range(3)]
+    ports = [x.getsockname()[1] for x in socks]
     qraw = os.path.join(W, "qemu.raw")
     qerr = open(os.path.join(W, "qemu.err"), "wb")
     cmd = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none",
            "-semihosting-config", "enable=on,target=native", "-kernel", ELF, "-serial", "pty"]
     if args.icount:
         cmd += ["-icount", args.icount]
-    for p in ports:
-        cmd += ["-serial", f"tcp:127.0.0.1:{p},server=on,wait=on"]
+    for x in socks:
+        cmd += serial_args(x)
     # no thread of ours runs yet, so preexec_fn is safe here; all QEMU threads inherit the policy
     qemu = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=qerr,
+                            pass_fds=[x.fileno() for x in socks],
                             preexec_fn=(lambda: fifo(PRIO["qemu"])) if rt else None)
+    for x in socks:
+        x.close()   # QEMU's now
     t_qemu = time.monotonic()
     procs.append(qemu)
     line = b""

@@ -42,8 +42,8 @@ import tty
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import run as e2e  # noqa: E402  (tests/qemu/run.py: helpers only, its main() is not run)
-from run import (CMD_LEN, CMD_MODE, CMD_SEQ, CMD_TIME, Frame, crc, dist, fifo, free_port,  # noqa: E402
-                 normal, parse_frames, quiet, read_capture, rt_available)
+from run import (CMD_LEN, CMD_MODE, CMD_SEQ, CMD_TIME, Frame, crc, dist, fifo,  # noqa: E402
+                 normal, parse_frames, quiet, read_capture, rt_available, serial_args, serial_socket)
 
 ROOT, BOARD, ELF = e2e.ROOT, e2e.BOARD, e2e.ELF
 MAX_AGE_S = 0.040             # the MCU's command_max_age_us (docs/protocol.md, "Freshness")
@@ -229,8 +229,9 @@ def main():
         fifo(PRIO["runner"])
 
     # ---- QEMU: the link (USART1) and the three sensor ports on loopback TCP ----------------------
-    link_port = free_port()
-    ports = [free_port() for _ in range(3)]
+    link_sock = serial_socket()
+    socks = [serial_socket() for _ in range(3)]
+    link_port, ports = link_sock.getsockname()[1], [x.getsockname()[1] for x in socks]
     qerr = open(os.path.join(W, "qemu.err"), "wb")
     qout = open(os.path.join(W, "qemu.raw"), "wb")   # defmt (semihosting), decoded only on failure
     cmd = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none",
@@ -238,11 +239,14 @@ def main():
     # nodelay on the link: QEMU writes a frame a byte at a time, and with Nagle's algorithm its
     # socket sent the first byte and held the rest until the wire's delayed ACK (40 ms): the daemon
     # got four frames at once and answered only the newest (measured: 1 frame in 4 answered)
-    cmd += ["-serial", f"tcp:127.0.0.1:{link_port},server=on,wait=on,nodelay=on"]
-    for p in ports:
-        cmd += ["-serial", f"tcp:127.0.0.1:{p},server=on,wait=on"]
+    cmd += serial_args(link_sock, nodelay=True)
+    for x in socks:
+        cmd += serial_args(x)
     qemu = subprocess.Popen(cmd, stdout=qout, stderr=qerr,
+                            pass_fds=[x.fileno() for x in [link_sock, *socks]],
                             preexec_fn=(lambda: fifo(PRIO["qemu"])) if rt else None)
+    for x in [link_sock, *socks]:
+        x.close()   # QEMU's now
     procs.append(qemu)
     for _ in range(200):
         try:
