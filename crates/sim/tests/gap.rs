@@ -180,10 +180,9 @@ fn assert_honest(what: &str, r: &Recovery) {
     );
 }
 
-/// The daemon's hover: gaps from 20 s (8 s after the hand-over, 3 m up), 8 seeds.
-#[test]
-fn after_a_gap_the_hover_is_autonomous_again_within_2_s() {
-    for seed in 1..=8 {
+/// The daemon's hover: gaps from 20 s (8 s after the hand-over, 3 m up), on `seeds`.
+fn check_hover(seeds: std::ops::RangeInclusive<u64>) {
+    for seed in seeds {
         for gap_s in GAPS_S {
             let r = fly_gap(Scenario::Hover, seed, 20.0, gap_s, 12.0);
             report("hover", seed, gap_s, &r);
@@ -212,6 +211,21 @@ fn after_a_gap_the_hover_is_autonomous_again_within_2_s() {
     }
 }
 
+// Each case's seeds in two tests, so that the test threads share the flights (each test flies its
+// seeds one after the other): one test for 8 seeds kept one core busy long after the other cases.
+
+/// The daemon's hover, 8 seeds: 1-4.
+#[test]
+fn after_a_gap_the_hover_is_autonomous_again_within_2_s_seeds_1_to_4() {
+    check_hover(1..=4);
+}
+
+/// The daemon's hover, 8 seeds: 5-8.
+#[test]
+fn after_a_gap_the_hover_is_autonomous_again_within_2_s_seeds_5_to_8() {
+    check_hover(5..=8);
+}
+
 fn check_piloted(scenario: Scenario, at_s: f64, seeds: std::ops::RangeInclusive<u64>) {
     for seed in seeds {
         for gap_s in GAPS_S {
@@ -237,15 +251,27 @@ fn check_piloted(scenario: Scenario, at_s: f64, seeds: std::ops::RangeInclusive<
 }
 
 /// A pilot's forward flight, the gap in the acceleration to 8 m/s (from 40 s: 28 s after the
-/// take-off, 4 m/s and gaining 0.5 m/s²).
+/// take-off, 4 m/s and gaining 0.5 m/s²), seeds 1-4: 1 and 2.
 #[test]
-fn after_a_gap_in_forward_flight_the_estimate_is_healthy_again_within_2_s() {
-    check_piloted(Scenario::Forward, 40.0, 1..=4);
+fn after_a_gap_in_forward_flight_the_estimate_is_healthy_again_within_2_s_seeds_1_2() {
+    check_piloted(Scenario::Forward, 40.0, 1..=2);
+}
+
+/// The forward flight, seeds 3 and 4.
+#[test]
+fn after_a_gap_in_forward_flight_the_estimate_is_healthy_again_within_2_s_seeds_3_4() {
+    check_piloted(Scenario::Forward, 40.0, 3..=4);
 }
 
 /// A pilot's landing, the gap from its start (58 s: descending at 0.3 m/s from 3 m, on the gear
-/// from 68 s; a 30 s gap returns on the ground).
+/// from 68 s; a 30 s gap returns on the ground), seeds 5-8: 5 and 6.
 #[test]
-fn after_a_gap_in_the_landing_the_estimate_is_healthy_again_within_2_s() {
-    check_piloted(Scenario::TakeoffLanding, 58.0, 5..=8);
+fn after_a_gap_in_the_landing_the_estimate_is_healthy_again_within_2_s_seeds_5_6() {
+    check_piloted(Scenario::TakeoffLanding, 58.0, 5..=6);
+}
+
+/// The landing, seeds 7 and 8.
+#[test]
+fn after_a_gap_in_the_landing_the_estimate_is_healthy_again_within_2_s_seeds_7_8() {
+    check_piloted(Scenario::TakeoffLanding, 58.0, 7..=8);
 }
