@@ -19,8 +19,9 @@
 //! oldest bytes): the newest frame the daemon then has is seconds old, its answer goes out, and the
 //! core must refuse it.
 //!
-//! The 30 s stall is `#[ignore]`d (it adds 35 s): `cargo test -p nav-daemon --test pty_stall --
-//! --ignored`.
+//! The 2, 4, 8 s and quiet stalls run in two daemons side by side (two tests, each stopping its
+//! daemon twice); the 30 s stall is `#[ignore]`d (it adds 35 s):
+//! `cargo test -p nav-daemon --test pty_stall -- --ignored`.
 
 #![cfg(unix)]
 
@@ -327,13 +328,21 @@ fn stall(seconds: u64) -> Stall {
     }
 }
 
+// The stalls in two daemons, two tests side by side (each waits in real time: 17 and 15 s instead
+// of 30 s one after the other), each daemon stopped twice.
+
 #[test]
-fn a_stalled_daemon_never_gets_a_command_applied_more_than_40_ms_after_its_frame() {
+fn a_daemon_stalled_2_then_8_s_never_gets_a_command_applied_more_than_40_ms_after_its_frame() {
+    run_with_stalls(&[stall(2), stall(8)]);
+}
+
+#[test]
+fn a_daemon_stalled_4_s_then_4_s_and_quiet_never_gets_a_command_applied_more_than_40_ms_late() {
     let quiet = Stall {
         quiet_after: Duration::from_millis(500),
         ..stall(4)
     };
-    run_with_stalls(&[stall(2), stall(4), stall(8), quiet]);
+    run_with_stalls(&[stall(4), quiet]);
 }
 
 #[test]
