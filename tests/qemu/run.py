@@ -101,7 +101,8 @@ def serial_socket():
 
 def serial_args(sock, nodelay=False):
     """QEMU's arguments for a -serial served on `sock` (`serial_socket`), waiting at start-up for
-    its connection (wait=on)."""
+    its connection (wait=on). QEMU creates every -chardev before any plain -serial (`-serial pty`),
+    so a runner's other lines must be -chardevs too, for QEMU to open them in -serial order."""
     fd = sock.fileno()
     opts = f"socket,id=tcp{fd},fd={fd},server=on,wait=on" + (",nodelay=on" if nodelay else "")
     return ["-chardev", opts, "-serial", f"chardev:tcp{fd}"]
@@ -350,7 +351,8 @@ def main():
     qraw = os.path.join(W, "qemu.raw")
     qerr = open(os.path.join(W, "qemu.err"), "wb")
     cmd = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "none",
-           "-semihosting-config", "enable=on,target=native", "-kernel", ELF, "-serial", "pty"]
+           "-semihosting-config", "enable=on,target=native", "-kernel", ELF,
+           "-chardev", "pty,id=link", "-serial", "chardev:link"]   # a -chardev: see serial_args
     if args.icount:
         cmd += ["-icount", args.icount]
     for x in socks:
