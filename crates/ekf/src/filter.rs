@@ -1603,7 +1603,7 @@ impl EkfConfig {
             p_max_sigma: pmax,
             imu_input_noise: ImuInputNoise {
                 accel_density: 0.05,
-                gyro_density: 0.003,
+                gyro_density: 0.02,
             },
             accel_sigma_mps2: 0.5,
             gyro_sigma_radps: 0.02,
