@@ -156,40 +156,28 @@ fn radio_path(key: Option<[u8; 32]>) {
         let now_us = us(Instant::now());
         if !asked && now_us >= ask_at {
             asked = true;
-            let req = MavMessage::COMMAND_LONG(m::COMMAND_LONG_DATA {
+            let req = m::COMMAND_LONG_DATA {
                 command: m::MavCmd::MAV_CMD_REQUEST_MESSAGE,
                 param1: 148.0, // AUTOPILOT_VERSION
                 target_system: SYSTEM_ID,
                 target_component: COMPONENT_ID,
                 ..m::COMMAND_LONG_DATA::DEFAULT
-            });
-            let h = mavlink::MavHeader {
-                system_id: 255,
-                component_id: 190,
-                sequence: 0,
             };
-            let mut bytes = Vec::new();
-            mavlink::write_v2_msg_signed(&mut bytes, h, &req, signing.as_ref()).expect("encodes");
-            host.mcu.radio().on_rx_bytes(&bytes);
+            host.mcu
+                .radio()
+                .on_rx_bytes(&ground_command(req, 0, signing.as_ref()));
         }
         if !unsigned_sent && now_us >= unsigned_at {
             unsigned_sent = true;
-            let req = MavMessage::COMMAND_LONG(m::COMMAND_LONG_DATA {
+            let req = m::COMMAND_LONG_DATA {
                 command: m::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
                 param1: 30.0, // ATTITUDE
                 param2: 1e6,
                 target_system: SYSTEM_ID,
                 target_component: COMPONENT_ID,
                 ..m::COMMAND_LONG_DATA::DEFAULT
-            });
-            let h = mavlink::MavHeader {
-                system_id: 255,
-                component_id: 190,
-                sequence: 1,
             };
-            let mut bytes = Vec::new();
-            mavlink::write_v2_msg(&mut bytes, h, &req).expect("encodes");
-            host.mcu.radio().on_rx_bytes(&bytes);
+            host.mcu.radio().on_rx_bytes(&ground_command(req, 1, None));
         }
         if !stopped && now_us >= stop_at {
             stopped = true;
@@ -392,4 +380,22 @@ fn radio_path(key: Option<[u8; 32]>) {
         assert_eq!(hb.mavtype, m::MavType::MAV_TYPE_HELICOPTER);
     }
     assert!(host.mcu.radio().stats().heartbeats >= 2);
+}
+
+/// A COMMAND_LONG from the ground (system 255, component 190) as the radio's bytes, signed when
+/// `signing` is given.
+fn ground_command(
+    req: m::COMMAND_LONG_DATA,
+    sequence: u8,
+    signing: Option<&mavlink::SigningData>,
+) -> Vec<u8> {
+    let h = mavlink::MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence,
+    };
+    let mut bytes = Vec::new();
+    mavlink::write_v2_msg_signed(&mut bytes, h, &MavMessage::COMMAND_LONG(req), signing)
+        .expect("encodes");
+    bytes
 }

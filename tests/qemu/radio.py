@@ -38,7 +38,7 @@ os.environ["MAVLINK20"] = "1"
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import run as e2e  # noqa: E402  (helpers only, its main() is not run)
 import stall  # noqa: E402  (its Wire and --stream mode)
-from run import Frame, crc, fifo, normal, parse_frames, quiet, rt_available  # noqa: E402
+from run import Frame, crc, fifo, parse_frames, quiet, rt_available  # noqa: E402
 
 ROOT, BOARD, ELF = e2e.ROOT, e2e.BOARD, e2e.ELF
 # Schedule, capture s (the streamer's clock): the start-up sequencer ends at ~4.8 s.
@@ -247,15 +247,7 @@ def main():
     d.send_signal(signal.SIGTERM)
     t_kill = time.monotonic()
     log("SIGTERM to the daemon")
-    d.wait(timeout=10)
-    st.wait(timeout=30)
-    time.sleep(0.3)
-    wire.stop = True
-    qemu.send_signal(signal.SIGTERM)
-    qemu.wait(timeout=10)
-    if rt:
-        normal()
-    log("QEMU stopped; analysing")
+    stall.shut_down(d, st, wire, qemu, rt)
     with open(derr_path) as f:
         daemon_log = f.read()
     return analyse(t0, t_kill, wire.up, radio_in, written, daemon_log)

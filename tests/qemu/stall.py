@@ -308,15 +308,7 @@ def main():
     at(stream_end - 0.8)
     d.send_signal(signal.SIGTERM)   # the daemon stops; the MCU's frames go on for the last sighting
     t_end = time.monotonic()
-    d.wait(timeout=10)
-    st.wait(timeout=30)
-    time.sleep(0.3)
-    wire.stop = True
-    qemu.send_signal(signal.SIGTERM)
-    qemu.wait(timeout=10)
-    if rt:
-        normal()
-    log("QEMU stopped; analysing")
+    shut_down(d, st, wire, qemu, rt)
     v = dict(up=wire.up, down=wire.down, quiet=wire.quiet, events=events, slog=slog, stops=stops,
              t_end=t_end, stalls=stalls, elf=elf, rt=rt)
     with open(os.path.join(W, "run.pickle"), "wb") as f:   # for --analyse
@@ -464,6 +456,20 @@ def analyse(W, v):
         print("---- tail of the daemon's log ----\n" + open(os.path.join(W, "daemon.err")).read()[-2000:])
         return 1
     return 0
+
+
+def shut_down(daemon, streamer, wire, qemu, rt):
+    """After the daemon's SIGTERM: waits for it and the streamer, lets the wire drain the MCU's
+    last frames, stops the wire and QEMU, and leaves the real-time class (radio.py's run too)."""
+    daemon.wait(timeout=10)
+    streamer.wait(timeout=30)
+    time.sleep(0.3)
+    wire.stop = True
+    qemu.send_signal(signal.SIGTERM)
+    qemu.wait(timeout=10)
+    if rt:
+        normal()
+    log("QEMU stopped; analysing")
 
 
 def cleanup():
